@@ -30,12 +30,12 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
-            "imitation-ros = imitation_ros.cli:main",
-            "mentor_sim = imitation_ros.ros.mentor_sim:main",
-            "observer_agent = imitation_ros.ros.observer_agent:main",
-            "em_learner = imitation_ros.ros.em_learner:main",
-            "recorder = imitation_ros.ros.recorder:main",
-            "replayer = imitation_ros.ros.replayer:main",
+            "imitation-ros = imitation_ros.cli.main:main",
+            "mentor_sim = imitation_ros.ros.nodes.mentor_sim:main",
+            "observer_agent = imitation_ros.ros.nodes.observer_agent:main",
+            "em_learner = imitation_ros.ros.nodes.em_learner:main",
+            "recorder = imitation_ros.ros.nodes.recorder:main",
+            "replayer = imitation_ros.ros.nodes.replayer:main",
         ],
     },
 )

@@ -90,7 +90,7 @@ def recorder_over_dds(n: int, directory: Path) -> dict:
     """The Recorder node here, a publisher process sending n messages; written msgs/s."""
     import rclpy
 
-    from imitation_ros.ros.recorder import Recorder
+    from imitation_ros.ros.nodes.recorder import Recorder
 
     bag = directory / "recorded"
     rclpy.init(args=["--ros-args", "-p", f"bag:={bag}", "-p", "topics:=[mentor/state]"])
@@ -172,7 +172,7 @@ def simulator_top_rate(steps: int, directory: Path) -> dict:
 
 
 def _node(executable: str, *ros_args: str) -> list[str]:
-    return [sys.executable, "-m", f"imitation_ros.ros.{executable}", "--ros-args", *ros_args]
+    return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args", *ros_args]
 
 
 def run(quick: bool) -> dict:

@@ -39,7 +39,7 @@ STREAM_TOPICS = "topics:=[mentor/state, mentor/pose]"
 
 
 def node_command(executable: str, *ros_args: str) -> list[str]:
-    return [sys.executable, "-m", f"imitation_ros.ros.{executable}", "--ros-args", *ros_args]
+    return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args", *ros_args]
 
 
 class Processes:
@@ -199,7 +199,7 @@ def load(rate: float, seconds: float, directory: Path, refit_every: int = 5000) 
 
 def killed_recorder(steps: int, chunk_size: int, directory: Path) -> dict:
     """The recorder killed (SIGKILL) after it received ``steps`` + 1 mentor steps; repaired."""
-    from imitation_ros.bag_repair import repair
+    from imitation_ros.bags.repair import repair
 
     bag, repaired = directory / f"killed_{chunk_size}", directory / f"repaired_{chunk_size}"
     procs, watcher = Processes(directory), Watcher()

@@ -22,7 +22,7 @@ def params_file(path: Path, params: dict, node: str = "/**") -> Path:
 
 def node_command(executable: str, *ros_args: str) -> list[str]:
     """The command running one of our nodes from this venv, with ``--ros-args ros_args``."""
-    return [sys.executable, "-m", f"imitation_ros.ros.{executable}", "--ros-args", *ros_args]
+    return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args", *ros_args]
 
 
 class NodeProcesses:

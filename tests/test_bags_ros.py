@@ -18,12 +18,14 @@ from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Int64MultiArray, String
 
 from imitation_ros.bags import BagReader, BagWriter, type_hash, type_name_of
-from imitation_ros.cli import main
-from imitation_ros.experiments.protocol import ImitationRun, ProtocolConfig
-from imitation_ros.learn import refit
+from imitation_ros.cli.main import main
+from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.config import ProtocolConfig
+from imitation_ros.bags.refit import refit
 from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import spin_until
-from imitation_ros.ros.runconfig import METADATA_RECORD, RunConfig
+from imitation_ros.bags.format import METADATA_RECORD
+from imitation_ros.config import RunConfig
 
 pytestmark = pytest.mark.ros
 N = 500

@@ -11,7 +11,7 @@ from imitation_ros.baselines.model_based import stack_models
 from imitation_ros.control.planning import deterministic_policy, evaluate_policy, value_iteration
 from imitation_ros.domain.gridmap import flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.experiments.protocol import Mentor
+from imitation_ros.control.mentor import Mentor
 
 #: A chain where the flag lies behind the start: the agent must discover that going west first
 #: (two steps) pays more than walking straight to the goal.

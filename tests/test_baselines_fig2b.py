@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from imitation_ros.cli import main
+from imitation_ros.cli.main import main
 from imitation_ros.errors import UserError
 from imitation_ros.experiments.fig2b import (METHODS, Fig2bConfig, block_rewards,
                                              run_experiment, run_one)

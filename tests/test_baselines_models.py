@@ -11,7 +11,7 @@ from imitation_ros.baselines.model import DirichletModel
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.experiments.protocol import Mentor
+from imitation_ros.control.mentor import Mentor
 
 ROOM = "S..\n.#F\n..G\n"
 

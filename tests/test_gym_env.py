@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import MapError, builtin_map_path
-from imitation_ros.gym_env import ENV_ID, FlagWorldEnv
+from imitation_ros.domain.gym_env import ENV_ID, FlagWorldEnv
 
 SMALL_MAP = "S.F\n.#G\n"
 

@@ -8,10 +8,11 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from imitation_ros.experiments.protocol import ImitationRun, ProtocolConfig
+from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.config import ProtocolConfig
 from imitation_ros.seeding import component_rng
 
-CLI = [sys.executable, "-m", "imitation_ros.cli"]
+CLI = [sys.executable, "-m", "imitation_ros.cli.main"]
 
 
 def test_same_seed_same_run_different_seed_different_run():

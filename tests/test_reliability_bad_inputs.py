@@ -80,7 +80,7 @@ def bags(tmp_path_factory):
     return variants
 
 
-LEARN = [sys.executable, "-m", "imitation_ros.cli", "learn"]
+LEARN = [sys.executable, "-m", "imitation_ros.cli.main", "learn"]
 
 
 @pytest.mark.parametrize("name,words", [

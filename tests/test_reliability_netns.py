@@ -13,9 +13,10 @@ import pytest
 from netns import NamespacesUnavailable, VethLink
 from ros_support import node_command, params_file
 
-from imitation_ros.experiments.protocol import ImitationRun, ProtocolConfig
-from imitation_ros.ros.learner_session import metrics_from_values
-from imitation_ros.ros.runconfig import RunConfig
+from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.config import ProtocolConfig
+from imitation_ros.learning.evaluation import metrics_from_values
+from imitation_ros.config import RunConfig
 
 pytestmark = pytest.mark.ros
 T_MAX = 600

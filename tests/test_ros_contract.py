@@ -10,8 +10,8 @@ from hypothesis.extra.numpy import arrays
 
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.ros import contract
-from imitation_ros.ros.runconfig import RunConfig
-from imitation_ros.experiments.protocol import ProtocolConfig
+from imitation_ros.config import RunConfig
+from imitation_ros.config import ProtocolConfig
 
 steps = st.integers(0, 2 ** 40)
 states = st.integers(0, 10 ** 6)

@@ -8,10 +8,11 @@ import pytest
 import yaml
 
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.ros.runconfig import RUN_FILE, RunConfig
+from imitation_ros.ros.launcher import RUN_FILE
+from imitation_ros.config import RunConfig
 
 pytestmark = pytest.mark.ros
-CLI = [sys.executable, "-m", "imitation_ros.cli", "launch"]
+CLI = [sys.executable, "-m", "imitation_ros.cli.main", "launch"]
 
 
 def test_launch_sync_leaves_bag_config_and_figure(tmp_path):

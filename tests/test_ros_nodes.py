@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from ros_support import monitor, ros_context, node_command, nodes, params_file  # noqa: F401
 
-from imitation_ros.experiments.protocol import ProtocolConfig
+from imitation_ros.config import ProtocolConfig
 from imitation_ros.ros.monitor import RunMonitor, spin_until
-from imitation_ros.ros.runconfig import RunConfig
+from imitation_ros.config import RunConfig
 
 pytestmark = pytest.mark.ros
 REPO = Path(__file__).resolve().parents[1]
@@ -99,23 +99,6 @@ def test_learner_rejects_a_bad_factoring_file(tmp_path):
                                        "-p", f"factoring_file:={bad}"),
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "factoring_file" in proc.stderr, proc.stderr
-
-
-def test_shipped_config_names_only_declared_parameters():
-    import yaml
-
-    from imitation_ros.ros.em_learner import LEARNER_SETTINGS
-    from imitation_ros.ros.node_base import (EPSILON_SETTINGS, RUN_SETTINGS, SIMULATOR_SETTINGS,
-                                             VALUE_TOL, WORLD_SETTINGS)
-
-    config = yaml.safe_load((REPO / "config/imitation.yaml").read_text())
-    shared = {s.name for s in RUN_SETTINGS + WORLD_SETTINGS + EPSILON_SETTINGS + (VALUE_TOL,)}
-    simulator = {s.name for s in SIMULATOR_SETTINGS}
-    declared = {"mentor_sim": shared | simulator, "observer_agent": shared | simulator,
-                "em_learner": shared | {s.name for s in LEARNER_SETTINGS}}
-    assert set(config["/**"]["ros__parameters"]) == shared
-    for node, names in declared.items():
-        assert set(config[node]["ros__parameters"]) | shared == names, node
 
 
 def test_node_sections_of_several_params_files(nodes, monitor, tmp_path):  # noqa: F811

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 from ros_support import monitor, ros_context, node_command, nodes, params_file  # noqa: F401
 
-from imitation_ros.experiments.protocol import ImitationRun, ProtocolConfig
-from imitation_ros.ros.learner_session import metrics_from_values
+from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.config import ProtocolConfig
+from imitation_ros.learning.evaluation import metrics_from_values
 from imitation_ros.ros.monitor import spin_until
-from imitation_ros.ros.runconfig import RunConfig
+from imitation_ros.config import RunConfig
 
 pytestmark = pytest.mark.ros
 T_MAX = 1000

@@ -12,9 +12,9 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError
 
-from ..errors import UserError
-from .qos import load_profiles
-from .writer import METADATA_FILE
+from imitation_ros.errors import UserError
+from imitation_ros.bags.qos import load_profiles
+from imitation_ros.bags.writer import METADATA_FILE
 
 
 class BagError(UserError, ValueError):

@@ -14,9 +14,9 @@ from pathlib import Path
 import yaml
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
-from .. import __version__
-from .definitions import full_type_name, message_definition, type_hash
-from .qos import dump_profiles, qos_to_dict
+from imitation_ros import __version__
+from imitation_ros.bags.definitions import full_type_name, message_definition, type_hash
+from imitation_ros.bags.qos import dump_profiles, qos_to_dict
 
 #: rosbag2's metadata version in Jazzy (QoS policies stored by name).
 METADATA_VERSION = 9

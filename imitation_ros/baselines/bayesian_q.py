@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import special
 
-from .agent import Agent
+from imitation_ros.baselines.agent import Agent
 
 SELECTIONS = ("sampling", "vpi")
 UPDATES = ("moment", "mixture")

@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..control.planning import deterministic_policy, evaluate_policy, q_values
-from ..domain.mdp import FlagWorldMDP
+from imitation_ros.control.planning import deterministic_policy, evaluate_policy, q_values
+from imitation_ros.domain.mdp import FlagWorldMDP
 
 #: Policy iteration stops after this many improvements even if ties keep it moving.
 MAX_IMPROVEMENTS = 100

@@ -25,8 +25,8 @@ import heapq
 
 import numpy as np
 
-from .agent import Agent
-from .model import DirichletModel, TabularModel
+from imitation_ros.baselines.agent import Agent
+from imitation_ros.baselines.model import DirichletModel, TabularModel
 
 
 def stack_models(models: list[TabularModel]) -> TabularModel:

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from imitation_ros import settings
+
 
 @dataclass(frozen=True)
 class EpsilonSchedule:
@@ -15,15 +17,13 @@ class EpsilonSchedule:
     random estimate gets trapped near the start and learns almost nothing.
     """
 
-    start: float = 1.0
-    end: float = 0.05
-    half_life: float = 1000.0
+    start: float = settings.default("epsilon_start")
+    end: float = settings.default("epsilon_end")
+    half_life: float = settings.default("epsilon_half_life")
 
     def __post_init__(self):
-        if not (0 <= self.end <= 1 and 0 <= self.start <= 1):
-            raise ValueError("epsilon start and end must be in [0, 1]")
-        if self.half_life <= 0:
-            raise ValueError("half_life must be positive")
+        for name in ("start", "end", "half_life"):
+            settings.get(f"epsilon_{name}").check(getattr(self, name))
 
     def __call__(self, t: int) -> float:
         return max(self.end, self.start * 0.5 ** (t / self.half_life))

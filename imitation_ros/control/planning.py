@@ -6,7 +6,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
-from ..domain.mdp import FlagWorldMDP
+from imitation_ros.domain.mdp import FlagWorldMDP
 
 
 def q_values(mdp: FlagWorldMDP, values: np.ndarray) -> np.ndarray:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mdp import FlagWorldMDP
+from imitation_ros.domain.mdp import FlagWorldMDP
 
 
 class GridEnvironment:

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError
+from imitation_ros.errors import UserError
 
 WALL, FREE, START, GOAL, FLAG = "#", ".", "S", "G", "F"
 MAP_CHARACTERS = (WALL, FREE, START, GOAL, FLAG)

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import sparse
 
-from .gridmap import ACTION_NAMES, GridMap
+from imitation_ros.domain.gridmap import ACTION_NAMES, GridMap
 
 N_ACTIONS = len(ACTION_NAMES)
 #: Outcomes per (state, action): intended move, then the two perpendicular slips.

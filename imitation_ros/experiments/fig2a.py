@@ -13,15 +13,18 @@ from concurrent.futures import ProcessPoolExecutor
 
 from tqdm import tqdm
 
-from ..control.exploration import EpsilonSchedule
-from ..domain.gridmap import load_map
-from ..errors import UserError
-from ..learning.em import ImitationEM
-from ..learning.evaluation import dynamics_errors, mean_over, policy_errors
-from ..learning.statistics import TransitionCounts
-from .arguments import add_batch_arguments, add_world_arguments, positive_int
-from .protocol import MODELS, EMSettings, ImitationRun, Mentor, PhaseMetrics, ProtocolConfig
-from .summary import mean_interval
+from imitation_ros.control.exploration import EpsilonSchedule
+from imitation_ros.domain.gridmap import load_map
+from imitation_ros.errors import UserError
+from imitation_ros.learning.em import ImitationEM
+from imitation_ros.learning.evaluation import dynamics_errors, mean_over, policy_errors
+from imitation_ros.learning.statistics import TransitionCounts
+from imitation_ros.experiments.arguments import add_batch_arguments, add_world_arguments, positive_int
+from imitation_ros.config import MODELS, EMSettings, ProtocolConfig
+from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.control.mentor import Mentor
+from imitation_ros.learning.evaluation import PhaseMetrics
+from imitation_ros.experiments.summary import mean_interval
 
 #: The curves written to results.json (each as mean / lo / hi over runs).
 CURVES = ("pi_error", "pi_error_visited", "tau_error", "tau_error_visited", "reward",
@@ -70,7 +73,7 @@ def run(args) -> int:
     results["config"]["map_name"] = args.map.stem if args.map else "FlagWorld"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
-    from .plots import plot_fig2a
+    from imitation_ros.experiments.plots import plot_fig2a
     plot_fig2a(results, args.out / "fig2a.png")
     print(summary_table(results))
     print(f"wrote {args.out / 'results.json'} and {args.out / 'fig2a.png'} "

@@ -9,105 +9,17 @@ numbers.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 
-import numpy as np
-
-from ..control.exploration import (EpsilonSchedule, ObserverPolicy, epsilon_greedy_policy,
-                                   greedy_sets)
-from ..control.planning import deterministic_policy, evaluate_policy, value_iteration
-from ..domain.environment import GridEnvironment
-from ..domain.gridmap import GridMap, flagworld, parse_map
-from ..domain.mdp import FlagWorldMDP
-from ..errors import UserError
-from ..learning.evaluation import dynamics_errors, mean_over, policy_errors
-from ..learning.learner import ImitationLearner
-from ..seeding import component_rng
-
-MODELS = ("unfactored", "factored")
-
-
-@dataclass(frozen=True)
-class EMSettings:
-    n_iter: int = 200
-    tol: float = 1e-6
-    tau_prior: float = 1e-3
-    pi_prior: float = 1e-2
-    init: str = "random"
-
-
-@dataclass(frozen=True)
-class ProtocolConfig:
-    """Every setting of a run; ``map_text`` is the map itself, so results carry it."""
-
-    map_text: str = field(default_factory=lambda: flagworld().text)
-    slip: float = 0.1
-    gamma: float = 0.99
-    t_max: int = 5000
-    step: int = 200
-    seed: int = 0
-    value_tol: float = 1e-10
-    epsilon: EpsilonSchedule = EpsilonSchedule()
-    em: EMSettings = EMSettings()
-
-    def __post_init__(self):
-        if self.step < 1 or self.t_max < 0:
-            raise UserError(f"step must be >= 1 and t_max >= 0 (got step={self.step}, "
-                            f"t_max={self.t_max})")
-        if self.t_max % self.step:
-            raise UserError(f"t_max ({self.t_max}) must be a multiple of step ({self.step})")
-        if not 0 <= self.slip <= 1:
-            raise UserError(f"slip must be in [0, 1], got {self.slip}")
-        if self.seed < 0:
-            raise UserError(f"seed must be >= 0, got {self.seed}")
-
-    def grid(self) -> GridMap:
-        return parse_map(self.map_text)
-
-    def mdp(self) -> FlagWorldMDP:
-        return FlagWorldMDP(self.grid(), slip=self.slip, gamma=self.gamma)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "ProtocolConfig":
-        data = dict(data)
-        data["epsilon"] = EpsilonSchedule(**data.get("epsilon", {}))
-        data["em"] = EMSettings(**data.get("em", {}))
-        return cls(**data)
-
-
-@dataclass(frozen=True)
-class Mentor:
-    """The mentor's optimal deterministic policy on the true MDP, and its value."""
-
-    actions: np.ndarray     # int [S]
-    policy: np.ndarray      # one-hot [S, A]
-    values: np.ndarray      # V*[S]
-
-    @classmethod
-    def solve(cls, mdp: FlagWorldMDP, tol: float = 1e-10) -> "Mentor":
-        values, _, actions = value_iteration(mdp, tol=tol)
-        return cls(actions, deterministic_policy(actions, mdp.n_actions), values)
-
-
-@dataclass(frozen=True)
-class PhaseMetrics:
-    T: int
-    pi_error: float
-    pi_error_visited: float
-    tau_error: float
-    tau_error_visited: float
-    reward: float
-    mentor_reward: float
-    log_likelihood: float
-    value_start: float
-    value_start_greedy: float
-    epsilon: float
-    fit_seconds: float
-    em_iterations: int
-    converged: bool
+from imitation_ros.config import MODELS, ProtocolConfig
+from imitation_ros.control.exploration import ObserverPolicy
+from imitation_ros.control.mentor import Mentor
+from imitation_ros.domain.environment import GridEnvironment
+from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.errors import UserError
+from imitation_ros.learning.evaluation import PhaseMetrics, phase_metrics
+from imitation_ros.learning.learner import ImitationLearner
+from imitation_ros.seeding import component_rng
 
 
 class ImitationRun:
@@ -170,28 +82,3 @@ class ImitationRun:
         return curve
 
 
-def phase_metrics(mdp: FlagWorldMDP, mentor: Mentor, learner: ImitationLearner,
-                  observer: ObserverPolicy, T: int, reward: float = 0.0,
-                  mentor_reward: float = 0.0, fit_seconds: float = 0.0, iterations: int = 0,
-                  converged: bool = True) -> PhaseMetrics:
-    """The metrics of a learner's current estimate against the truth, with ``observer`` acting
-    around it (the ROS em_learner evaluates with this too)."""
-    model = learner.model
-    visited = np.zeros(mdp.n_states, dtype=bool)
-    visited[learner.stats.mentor_visited_states()] = True
-    pi_err = policy_errors(model.pi_, mentor.policy)
-    tau_err = dynamics_errors(model, mdp)
-    pairs = np.zeros((mdp.n_states, mdp.n_actions), dtype=bool)
-    pairs[visited, mentor.actions[visited]] = True
-    obs_s, obs_a, _, _ = learner.stats.observer_arrays()
-    pairs[obs_s, obs_a] = True
-    start = mdp.start_state
-    greedy = epsilon_greedy_policy(greedy_sets(model.pi_), 0.0)
-    return PhaseMetrics(
-        T=T, pi_error=mean_over(pi_err), pi_error_visited=mean_over(pi_err, visited),
-        tau_error=mean_over(tau_err), tau_error_visited=mean_over(tau_err, pairs),
-        reward=reward, mentor_reward=mentor_reward, log_likelihood=model.log_likelihood_,
-        value_start=float(evaluate_policy(mdp, observer.policy_matrix())[start]),
-        value_start_greedy=float(evaluate_policy(mdp, greedy)[start]),
-        epsilon=observer.epsilon, fit_seconds=fit_seconds, em_iterations=iterations,
-        converged=converged)

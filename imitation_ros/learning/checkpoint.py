@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import UserError
-from .em import ConvergenceMonitor, DynamicsEstimate, ImitationEM
-from .learner import ImitationLearner, StreamTracker
-from .statistics import TransitionCounts
+from imitation_ros.errors import UserError
+from imitation_ros.learning.em import ConvergenceMonitor, DynamicsEstimate, ImitationEM
+from imitation_ros.learning.learner import ImitationLearner, StreamTracker
+from imitation_ros.learning.statistics import TransitionCounts
 
 FORMAT = "imitation_ros.learner_checkpoint"
 VERSION = 1

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..domain.mdp import LocationFactoring
-from .statistics import TransitionCounts
+from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.learning.statistics import TransitionCounts
 
 
 class ConvergenceMonitor:

@@ -7,10 +7,17 @@ the data visited). Factored estimates are always measured on the full-state tau 
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
-from ..domain.mdp import FlagWorldMDP
-from .em import ImitationEM
+from imitation_ros.control.exploration import (EpsilonSchedule, ObserverPolicy,
+                                               epsilon_greedy_policy, greedy_sets)
+from imitation_ros.control.mentor import Mentor
+from imitation_ros.control.planning import evaluate_policy
+from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.learning.em import ImitationEM
+from imitation_ros.learning.learner import FitReport, ImitationLearner
 
 
 def policy_errors(pi_hat: np.ndarray, pi_true: np.ndarray) -> np.ndarray:
@@ -38,3 +45,77 @@ def mean_over(errors: np.ndarray, mask: np.ndarray | None = None) -> float:
     if mask is None:
         return float(np.mean(errors))
     return float(np.mean(errors[mask])) if np.any(mask) else float("nan")
+
+
+@dataclass(frozen=True)
+class PhaseMetrics:
+    T: int
+    pi_error: float
+    pi_error_visited: float
+    tau_error: float
+    tau_error_visited: float
+    reward: float
+    mentor_reward: float
+    log_likelihood: float
+    value_start: float
+    value_start_greedy: float
+    epsilon: float
+    fit_seconds: float
+    em_iterations: int
+    converged: bool
+
+
+
+def phase_metrics(mdp: FlagWorldMDP, mentor: Mentor, learner: ImitationLearner,
+                  observer: ObserverPolicy, T: int, reward: float = 0.0,
+                  mentor_reward: float = 0.0, fit_seconds: float = 0.0, iterations: int = 0,
+                  converged: bool = True) -> PhaseMetrics:
+    """The metrics of a learner's current estimate against the truth, with ``observer`` acting
+    around it (the ROS em_learner evaluates with this too)."""
+    model = learner.model
+    visited = np.zeros(mdp.n_states, dtype=bool)
+    visited[learner.stats.mentor_visited_states()] = True
+    pi_err = policy_errors(model.pi_, mentor.policy)
+    tau_err = dynamics_errors(model, mdp)
+    pairs = np.zeros((mdp.n_states, mdp.n_actions), dtype=bool)
+    pairs[visited, mentor.actions[visited]] = True
+    obs_s, obs_a, _, _ = learner.stats.observer_arrays()
+    pairs[obs_s, obs_a] = True
+    start = mdp.start_state
+    greedy = epsilon_greedy_policy(greedy_sets(model.pi_), 0.0)
+    return PhaseMetrics(
+        T=T, pi_error=mean_over(pi_err), pi_error_visited=mean_over(pi_err, visited),
+        tau_error=mean_over(tau_err), tau_error_visited=mean_over(tau_err, pairs),
+        reward=reward, mentor_reward=mentor_reward, log_likelihood=model.log_likelihood_,
+        value_start=float(evaluate_policy(mdp, observer.policy_matrix())[start]),
+        value_start_greedy=float(evaluate_policy(mdp, greedy)[start]),
+        epsilon=observer.epsilon, fit_seconds=fit_seconds, em_iterations=iterations,
+        converged=converged)
+
+
+#: The diagnostic values that are PhaseMetrics fields (present when evaluating).
+METRIC_FIELDS = tuple(PhaseMetrics.__dataclass_fields__)
+
+
+class Evaluation:
+    """The truth a run hands the learner to report errors: the MDP, the mentor, and the
+    observer's exploration schedule (to evaluate the observer's policy around the estimate)."""
+
+    def __init__(self, mdp: FlagWorldMDP, mentor: Mentor, schedule: EpsilonSchedule):
+        self.mdp, self.mentor, self.schedule = mdp, mentor, schedule
+        self.value_start_mentor = float(mentor.values[mdp.start_state])
+
+    def metrics(self, learner: ImitationLearner, T: int, observer_steps: int, reward: float,
+                mentor_reward: float, report: FitReport | None) -> PhaseMetrics:
+        observer = ObserverPolicy(self.mdp.n_states, self.mdp.n_actions, self.schedule, rng=None)
+        if report is not None:
+            observer.set_estimate(learner.pi_hat, steps_taken=observer_steps)
+            return phase_metrics(self.mdp, self.mentor, learner, observer, T, reward,
+                                 mentor_reward, report.seconds, report.iterations,
+                                 report.converged)
+        return phase_metrics(self.mdp, self.mentor, learner, observer, T)
+
+
+def metrics_from_values(values: dict) -> PhaseMetrics:
+    """The PhaseMetrics in one fit's diagnostic values (of a learner that was evaluating)."""
+    return PhaseMetrics(**{name: values[name] for name in METRIC_FIELDS})

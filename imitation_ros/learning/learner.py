@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..domain.mdp import LocationFactoring
-from .em import ImitationEM
-from .statistics import TransitionCounts
+from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.learning.em import ImitationEM
+from imitation_ros.learning.statistics import TransitionCounts
 
 
 class StreamTracker:

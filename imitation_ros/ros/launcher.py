@@ -25,15 +25,17 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from ..domain.gridmap import load_map
-from ..errors import UserError
-from ..experiments.protocol import MODELS, ProtocolConfig
-from .runconfig import RUN_FILE, RunConfig
+from imitation_ros.domain.gridmap import load_map
+from imitation_ros.errors import UserError
+from imitation_ros.config import MODELS, ProtocolConfig
+from imitation_ros.config import RunConfig
 
 #: Start order; stopped in the reverse order (the recorder last).
 NODES = ("recorder", "em_learner", "mentor_sim", "observer_agent")
 STOP_TIMEOUT = 20.0
 CURVE_FILE = "learning_curve.png"
+#: The run's settings, beside the bag.
+RUN_FILE = "run.json"
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -81,7 +83,7 @@ def run(args) -> int:
             (bag / "params.yaml").write_text(params_path.read_text())
     results = curve_results(run_config, fits)
     if bag is not None:
-        from ..experiments.plots import plot_fig2a
+        from imitation_ros.experiments.plots import plot_fig2a
         plot_fig2a(results, bag / CURVE_FILE, title=f"ROS run {bag.name}: {args.mode} mode, "
                                                     f"{args.model}, seed {args.seed}")
     print(summary(run_config, results, fits[-1], timing, bag))
@@ -112,7 +114,7 @@ def node_parameters(run_config: RunConfig, bag: Path | None) -> dict:
 
 
 def _command(executable: str, params_path: Path) -> list[str]:
-    return [sys.executable, "-m", f"imitation_ros.ros.{executable}", "--ros-args",
+    return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args",
             "--params-file", str(params_path)]
 
 
@@ -123,7 +125,7 @@ def run_nodes(run_config: RunConfig, params_path: Path, bag: Path | None, logs: 
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from .monitor import RunMonitor, spin_until
+    from imitation_ros.ros.monitor import RunMonitor, spin_until
 
     context = rclpy.Context()
     rclpy.init(context=context)
@@ -196,9 +198,9 @@ def _logs(logs: Path, procs) -> str:
 
 def curve_results(run_config: RunConfig, fits: list[dict]) -> dict:
     """The run's learning curve in the results.json form of `experiment fig2a` (one run)."""
-    from ..experiments.fig2a import collect_results
-    from ..experiments.protocol import Mentor
-    from .learner_session import metrics_from_values
+    from imitation_ros.experiments.fig2a import collect_results
+    from imitation_ros.control.mentor import Mentor
+    from imitation_ros.learning.evaluation import metrics_from_values
 
     config = run_config.protocol
     mdp = config.mdp()
@@ -210,7 +212,7 @@ def curve_results(run_config: RunConfig, fits: list[dict]) -> dict:
 def summary(run_config: RunConfig, results: dict, last: dict, timing: dict[str, float],
             bag: Path | None) -> str:
     """The curve at a few T, then the final errors, reward and V(start) against the mentor's."""
-    from ..experiments.fig2a import summary_table
+    from imitation_ros.experiments.fig2a import summary_table
 
     t_max = run_config.protocol.t_max
     lines = [summary_table(results),

@@ -11,7 +11,7 @@ import time
 import numpy as np
 from rclpy.node import Node
 
-from . import contract
+from imitation_ros.ros import contract
 
 
 class RunMonitor(Node):

@@ -21,21 +21,10 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..bags import BagReader, message_class, qos_to_dict
-from ..errors import UserError
-from .node_base import Setting, declare, run_node
+from imitation_ros.bags import BagReader, message_class, qos_to_dict
+from imitation_ros.errors import UserError
+from imitation_ros.ros.runtime import declare, run_node
 
-REPLAYER_SETTINGS = (
-    Setting("bag", "", "the bag to replay (a rosbag2 directory or an .mcap file)"),
-    Setting("rate", 1.0, "speed-up of the recorded timing; 0 = as fast as the subscribers "
-                         "acknowledge"),
-    Setting("min_subscribers", 0, "before the first message, wait until this many subscribers "
-                                  "match every replayed topic"),
-    Setting("wait_timeout", 30.0, "seconds to wait for subscribers or acknowledgements before "
-                                  "giving up (exit 2)"),
-    Setting("depth", 1000, "publisher depth where the recording does not say (DDS does not "
-                           "announce history depth)"),
-)
 TOPICS_DESCRIPTION = "topics to replay (fully qualified, as in the bag); empty = all"
 #: Timer period: the resolution of the replayed timing.
 TICK = 0.002
@@ -50,14 +39,12 @@ class Replayer(Node):
 
     def __init__(self):
         super().__init__("replayer")
-        self.params = declare(self, REPLAYER_SETTINGS)
+        self.params = declare(self, "replayer")
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY,
                                ParameterDescriptor(description=TOPICS_DESCRIPTION,
                                                    read_only=True))
         if not self.params.bag:
             raise UserError("parameter 'bag' is required")
-        if self.params.rate < 0:
-            raise UserError(f"parameter 'rate' must be >= 0, got {self.params.rate}")
         reader = BagReader(self.params.bag)     # a bad bag is a BagError, itself a UserError
         try:
             wanted = self.get_parameter("topics").value

@@ -21,10 +21,9 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
-from ..errors import UserError
-from . import contract
-from .node_base import (RUN_SETTINGS, SIMULATOR_SETTINGS, WORLD_SETTINGS, check_minimum,
-                        check_mode, declare, world_mdp)
+from imitation_ros.errors import UserError
+from imitation_ros.ros import contract
+from imitation_ros.ros.runtime import declare, world_mdp
 
 #: How often a waiting simulator checks whether its subscribers have arrived.
 WAIT_PERIOD = 0.02
@@ -41,12 +40,10 @@ class SimulatorNode(Node):
     pose_topic: contract.Topic
     diagnostics_topic: contract.Topic
 
-    def __init__(self, name: str, extra_settings=()):
+    def __init__(self, name: str):
         super().__init__(name)
-        self.params = declare(self, RUN_SETTINGS + WORLD_SETTINGS + SIMULATOR_SETTINGS +
-                              tuple(extra_settings))
-        self.mode = check_mode(self.params.mode)
-        check_minimum(self.params, refit_every=1, t_max=0, min_subscribers=0, resend_after=0)
+        self.params = declare(self, name)
+        self.mode = self.params.mode
         self.mdp = world_mdp(self.params)
         self.n_rows = self.mdp.grid.shape[0]
         self.limit = self.params.t_max if self.params.t_max > 0 else math.inf
@@ -65,8 +62,6 @@ class SimulatorNode(Node):
                                                  self.diagnostics_topic.name,
                                                  self.diagnostics_topic.qos)
         if self.mode == "free":
-            if self.params.rate <= 0:
-                raise UserError(f"parameter 'rate' must be > 0 Hz, got {self.params.rate}")
             self.timer = self.create_timer(1.0 / self.params.rate, self._free_tick)
         else:
             self.timer = self.create_timer(WAIT_PERIOD, self._advance)

@@ -20,26 +20,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ..bags import (DEFAULT_CHUNK_SIZE, BagWriter, message_class, message_definition,
+from imitation_ros.bags import (DEFAULT_CHUNK_SIZE, BagWriter, message_class, message_definition,
                     type_name_of)
-from ..errors import UserError
-from .contract import TOPICS
-from .node_base import Setting, declare, run_node
-from .runconfig import METADATA_RECORD
+from imitation_ros.errors import UserError
+from imitation_ros.ros.contract import TOPICS
+from imitation_ros.ros.runtime import declare, run_node
+from imitation_ros.bags.format import METADATA_RECORD
 
-RECORDER_SETTINGS = (
-    Setting("topics", list(TOPICS), "topics to record; relative names resolve in the node's "
-                                    "namespace (default: every topic of the contract)"),
-    Setting("bag", "", "bag directory to create; empty = bags/rosbag2_<date>-<time>"),
-    Setting("chunk_size", DEFAULT_CHUNK_SIZE, "MCAP chunk size in bytes (uncompressed)"),
-    Setting("compression", "none", "chunk compression: none (rosbag2's default) or zstd"),
-    Setting("run_config", "", "the run's settings (JSON), kept in the bag's MCAP metadata "
-                              "record imitation_ros/run for offline refits"),
-    Setting("depth", 10000, "queue depth of every subscription (at least the contract's)"),
-    Setting("discovery_period", 0.5, "seconds between looks for publishers of topics outside "
-                                     "the contract"),
-    Setting("drain_timeout", 2.0, "at shutdown, seconds to keep taking queued messages"),
-)
 
 
 #: At most this many queued messages are taken per executor callback (then others get a turn).
@@ -52,7 +39,7 @@ class Recorder(Node):
 
     def __init__(self):
         super().__init__("recorder")
-        self.params = declare(self, RECORDER_SETTINGS)
+        self.params = declare(self, "recorder")
         bag = self.params.bag or datetime.now().strftime("bags/rosbag2_%Y_%m_%d-%H_%M_%S")
         try:
             self.writer = BagWriter(bag, chunk_size=self.params.chunk_size,

@@ -20,35 +20,12 @@ from dataclasses import asdict
 
 import numpy as np
 
-from ..control.exploration import EpsilonSchedule, ObserverPolicy
-from ..domain.mdp import FlagWorldMDP, LocationFactoring
-from ..experiments.protocol import Mentor, PhaseMetrics, phase_metrics
-from ..learning.checkpoint import restore_checkpoint
-from ..learning.learner import FitReport, ImitationLearner
-from ..seeding import component_rng
-from .contract import Experience, MentorState
-
-#: The diagnostic values that are PhaseMetrics fields (present when evaluating).
-METRIC_FIELDS = tuple(PhaseMetrics.__dataclass_fields__)
-
-
-class Evaluation:
-    """The truth a run hands the learner to report errors: the MDP, the mentor, and the
-    observer's exploration schedule (to evaluate the observer's policy around the estimate)."""
-
-    def __init__(self, mdp: FlagWorldMDP, mentor: Mentor, schedule: EpsilonSchedule):
-        self.mdp, self.mentor, self.schedule = mdp, mentor, schedule
-        self.value_start_mentor = float(mentor.values[mdp.start_state])
-
-    def metrics(self, learner: ImitationLearner, T: int, observer_steps: int, reward: float,
-                mentor_reward: float, report: FitReport | None) -> PhaseMetrics:
-        observer = ObserverPolicy(self.mdp.n_states, self.mdp.n_actions, self.schedule, rng=None)
-        if report is not None:
-            observer.set_estimate(learner.pi_hat, steps_taken=observer_steps)
-            return phase_metrics(self.mdp, self.mentor, learner, observer, T, reward,
-                                 mentor_reward, report.seconds, report.iterations,
-                                 report.converged)
-        return phase_metrics(self.mdp, self.mentor, learner, observer, T)
+from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.learning.checkpoint import restore_checkpoint
+from imitation_ros.learning.evaluation import Evaluation
+from imitation_ros.learning.learner import FitReport, ImitationLearner
+from imitation_ros.messages import Experience, MentorState
+from imitation_ros.seeding import component_rng
 
 
 class LearnerSession:
@@ -171,8 +148,3 @@ class LearnerSession:
     def dynamics(self) -> np.ndarray:
         """The current tau estimate, dense [contexts, actions, outcomes]."""
         return self.learner.model.tau_.dense()
-
-
-def metrics_from_values(values: dict) -> PhaseMetrics:
-    """The PhaseMetrics in one fit's diagnostic values (of a learner that was evaluating)."""
-    return PhaseMetrics(**{name: values[name] for name in METRIC_FIELDS})

@@ -14,47 +14,23 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from rclpy.duration import Duration
 from rclpy.node import Node
 
-from ..control.exploration import EpsilonSchedule
-from ..domain.mdp import N_ACTIONS, LocationFactoring
-from ..errors import UserError
-from ..experiments.protocol import MODELS, EMSettings, Mentor
-from ..learning.checkpoint import save_checkpoint
-from . import contract
-from .learner_session import Evaluation, LearnerSession
-from .node_base import (EPSILON_SETTINGS, RUN_SETTINGS, VALUE_TOL, WORLD_SETTINGS, Setting,
-                        check_minimum, check_mode, declare, run_node, world_mdp)
-from .simulator import WAIT_PERIOD
+from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.errors import UserError
+from imitation_ros.config import em_settings, epsilon_schedule
+from imitation_ros.control.mentor import Mentor
+from imitation_ros.learning.checkpoint import save_checkpoint
+from imitation_ros.ros import contract
+from imitation_ros.learning.evaluation import Evaluation
+from imitation_ros.learning.session import LearnerSession
+from imitation_ros.ros.runtime import declare, run_node, world_mdp
+from imitation_ros.ros.nodes.simulator import WAIT_PERIOD
 
-LEARNER_SETTINGS = (
-    Setting("model", "unfactored", "unfactored: tau over full states; factored: tau over "
-                                   "locations with the flags' deterministic CPT"),
-    Setting("n_states", 0, "number of states; 0 = from map_file"),
-    Setting("n_actions", N_ACTIONS, "number of actions"),
-    Setting("factoring_file", "", "factored model: JSON of LocationFactoring.to_dict; "
-                                  "empty = derived from map_file"),
-    Setting("em_n_iter", EMSettings.n_iter, "at most this many EM iterations per fit"),
-    Setting("em_tol", EMSettings.tol, "EM stops when the objective per transition improves by "
-                                      "less than this"),
-    Setting("tau_prior", EMSettings.tau_prior, "Dirichlet pseudo-count per outcome of tau"),
-    Setting("pi_prior", EMSettings.pi_prior, "Dirichlet pseudo-count per action of pi^m"),
-    Setting("em_init", EMSettings.init, "random or prior initialisation of each fit"),
-    Setting("dynamics_every", 0, "publish learner/dynamics every this many fits too "
-                                 "(0 = only at shutdown; unfactored it is S*A*S doubles)"),
-    Setting("evaluate", False, "report errors against the true world (map_file, slip, gamma) "
-                               "and the observer's epsilon schedule"),
-    Setting("min_subscribers", 1, "publish the first estimate once this many subscribers match "
-                                  "learner/diagnostics (a monitor, a recorder)"),
-    Setting("checkpoint_path", "", "learner checkpoint (.npz): resumed from at start if it "
-                                   "exists, written atomically every checkpoint_every fits "
-                                   "and at shutdown; empty = none"),
-    Setting("checkpoint_every", 1, "write the checkpoint every this many fits (0 = only at "
-                                   "shutdown)"),
-)
 #: Rejected messages are logged at most once per this many seconds (the diagnostics count all).
 REJECTION_LOG_PERIOD = 5.0
 #: How long shutdown waits for subscribers to acknowledge the final estimate.
@@ -65,14 +41,8 @@ FINAL_ACK_SECONDS = 5.0
 class EMLearner(Node):
     def __init__(self):
         super().__init__("em_learner")
-        p = self.params = declare(self, RUN_SETTINGS + WORLD_SETTINGS + EPSILON_SETTINGS +
-                                  (VALUE_TOL,) + LEARNER_SETTINGS)
-        mode = check_mode(p.mode)
-        check_minimum(p, n_states=0, em_n_iter=1, dynamics_every=0, min_subscribers=0,
-                      checkpoint_every=0)
-        if p.model not in MODELS:
-            raise UserError(f"parameter 'model' must be one of {', '.join(MODELS)}, "
-                            f"got {p.model!r}")
+        p = self.params = declare(self, "em_learner")
+        mode = p.mode
         mdp = world_mdp(p) if (p.evaluate or p.n_states <= 0 or
                                (p.model == "factored" and not p.factoring_file)) else None
         n_states = p.n_states if p.n_states > 0 else mdp.n_states
@@ -83,13 +53,8 @@ class EMLearner(Node):
                 raise UserError(f"evaluate: the map has {mdp.n_states} states x "
                                 f"{mdp.n_actions} actions, the learner {n_states} x "
                                 f"{p.n_actions}")
-            try:
-                schedule = EpsilonSchedule(p.epsilon_start, p.epsilon_end, p.epsilon_half_life)
-            except ValueError as exc:
-                raise UserError(str(exc)) from None
-            evaluation = Evaluation(mdp, Mentor.solve(mdp, p.value_tol), schedule)
-        em_options = dict(n_iter=p.em_n_iter, tol=p.em_tol, tau_prior=p.tau_prior,
-                          pi_prior=p.pi_prior, init=p.em_init)
+            evaluation = Evaluation(mdp, Mentor.solve(mdp, p.value_tol), epsilon_schedule(p))
+        em_options = asdict(em_settings(p))
         try:
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
                                           p.refit_every, mode, em_options, evaluation)

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import sys
 
-from ..domain.environment import GridEnvironment
-from ..experiments.protocol import Mentor
-from ..seeding import component_rng
-from . import contract
-from .node_base import VALUE_TOL, declare, run_node
-from .simulator import SimulatorNode
+from imitation_ros.domain.environment import GridEnvironment
+from imitation_ros.control.mentor import Mentor
+from imitation_ros.seeding import component_rng
+from imitation_ros.ros import contract
+from imitation_ros.ros.runtime import run_node
+from imitation_ros.ros.nodes.simulator import SimulatorNode
 
 
 class MentorSim(SimulatorNode):
@@ -23,8 +23,7 @@ class MentorSim(SimulatorNode):
 
     def __init__(self):
         super().__init__("mentor_sim")
-        tol = declare(self, (VALUE_TOL,)).value_tol
-        self.mentor = Mentor.solve(self.mdp, tol)
+        self.mentor = Mentor.solve(self.mdp, self.params.value_tol)
         self.env = GridEnvironment(self.mdp, component_rng(self.params.seed, "mentor",
                                                            self.params.run))
         self.map = self.create_publisher(contract.MAP.msg_type, contract.MAP.name,

@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import sys
 
-from ..control.exploration import EpsilonSchedule, ObserverPolicy
-from ..domain.environment import GridEnvironment
-from ..errors import UserError
-from ..seeding import component_rng
-from . import contract
-from .node_base import EPSILON_SETTINGS, run_node
-from .simulator import SimulatorNode
+from imitation_ros.config import epsilon_schedule
+from imitation_ros.control.exploration import ObserverPolicy
+from imitation_ros.domain.environment import GridEnvironment
+from imitation_ros.seeding import component_rng
+from imitation_ros.ros import contract
+from imitation_ros.ros.runtime import run_node
+from imitation_ros.ros.nodes.simulator import SimulatorNode
 
 
 class ObserverAgent(SimulatorNode):
@@ -24,15 +24,12 @@ class ObserverAgent(SimulatorNode):
     diagnostics_topic = contract.OBSERVER_DIAGNOSTICS
 
     def __init__(self):
-        super().__init__("observer_agent", EPSILON_SETTINGS)
+        super().__init__("observer_agent")
         p = self.params
-        try:
-            schedule = EpsilonSchedule(p.epsilon_start, p.epsilon_end, p.epsilon_half_life)
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
         rng = component_rng(p.seed, "observer", p.run)
         self.env = GridEnvironment(self.mdp, rng)
-        self.policy = ObserverPolicy(self.mdp.n_states, self.mdp.n_actions, schedule, rng)
+        self.policy = ObserverPolicy(self.mdp.n_states, self.mdp.n_actions,
+                                     epsilon_schedule(p), rng)
         self.get_logger().info(f"{self.mode} mode, {self.mdp.n_states} states")
 
     @property

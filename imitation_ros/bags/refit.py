@@ -1,7 +1,7 @@
 """`imitation-ros learn BAG`: refit (tau, pi^m) offline from a recorded bag, without DDS.
 
 The mentor/state and observer/experience messages go, in log-time order, through the same
-:class:`~imitation_ros.ros.learner_session.LearnerSession` the live em_learner runs, seeded from
+:class:`~imitation_ros.learning.session.LearnerSession` the live em_learner runs, seeded from
 the run's settings in the bag (MCAP metadata record ``imitation_ros/run``), so it refits at the
 same points with the same random draws. When the bag holds the learner's diagnostics, the refit
 stops at the live learner's last fit and is checked against it (and against the last recorded
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .errors import UserError
+from imitation_ros.errors import UserError
 
 MODEL_CHOICES = ("unfactored", "factored", "both")
 MENTOR, OBSERVER = "mentor/state", "observer/experience"
@@ -38,7 +38,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .bags import BagReader
+    from imitation_ros.bags import BagReader
     reader = BagReader(args.bag)      # a bad bag is a BagError, a UserError: one line, exit 2
     config = recorded_config(reader)
     models = (["unfactored", "factored"] if args.model == "both" else
@@ -56,7 +56,8 @@ def run(args) -> int:
 
 def recorded_config(reader):
     """The RunConfig the launcher stored in the bag, or None (a bag of someone else's streams)."""
-    from .ros.runconfig import METADATA_RECORD, RunConfig
+    from imitation_ros.bags.format import METADATA_RECORD
+    from imitation_ros.config import RunConfig
     record = reader.metadata.get(METADATA_RECORD)
     return RunConfig.from_json(record["config"]) if record and "config" in record else None
 
@@ -78,8 +79,8 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
     """Replay a bag's streams into a LearnerSession; the final estimates and fit report."""
     from rclpy.serialization import deserialize_message
 
-    from .ros import contract
-    from .ros.learner_session import LearnerSession
+    from imitation_ros.ros import contract
+    from imitation_ros.learning.session import LearnerSession
 
     topics = {kind: find_topic(reader, name, namespace)
               for kind, name in (("mentor", MENTOR), ("observer", OBSERVER),
@@ -130,10 +131,11 @@ def session_seed(config, seed: int | None) -> int:
 
 def session_settings(model: str, config, map_file: Path | None, seed: int | None) -> dict:
     """LearnerSession's arguments for the recorded run (or defaults, for a bag without one)."""
-    from .domain.gridmap import flagworld, load_map
-    from .domain.mdp import FlagWorldMDP
-    from .experiments.protocol import EMSettings, Mentor, ProtocolConfig
-    from .ros.learner_session import Evaluation
+    from imitation_ros.domain.gridmap import flagworld, load_map
+    from imitation_ros.domain.mdp import FlagWorldMDP
+    from imitation_ros.config import EMSettings, ProtocolConfig
+    from imitation_ros.control.mentor import Mentor
+    from imitation_ros.learning.evaluation import Evaluation
 
     protocol = config.protocol if config else ProtocolConfig(map_text=flagworld().text)
     grid = load_map(map_file) if map_file else protocol.grid()
@@ -153,7 +155,7 @@ def recorded_outputs(reader, topics: dict) -> dict:
     """The live learner's fits (diagnostics) and its last published policy and dynamics."""
     from rclpy.serialization import deserialize_message
 
-    from .ros import contract
+    from imitation_ros.ros import contract
 
     out: dict = {"fits": []}
     wanted = {topics[k]: k for k in ("policy", "dynamics", "diagnostics") if topics[k]}

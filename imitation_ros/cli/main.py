@@ -11,7 +11,7 @@ import argparse
 import importlib
 import sys
 
-from .errors import UserError
+from imitation_ros.errors import UserError
 
 #: (command words, module, one-line help)
 COMMANDS = [
@@ -21,10 +21,10 @@ COMMANDS = [
      "the paper's Fig. 2b: ParamImit against exploration and learning-from-observation baselines"),
     (("launch",), "imitation_ros.ros.launcher",
      "run the ROS 2 system (mentor_sim, observer_agent, em_learner, recorder) over DDS"),
-    (("bag", "repair"), "imitation_ros.bag_repair",
+    (("bag", "repair"), "imitation_ros.bags.repair",
      "rebuild a valid, indexed bag from what survives of a killed or truncated recording"),
-    (("bag", "info"), "imitation_ros.bag_info", "what a bag holds: topics, types, counts, QoS"),
-    (("learn",), "imitation_ros.learn",
+    (("bag", "info"), "imitation_ros.bags.info", "what a bag holds: topics, types, counts, QoS"),
+    (("learn",), "imitation_ros.bags.refit",
      "refit (tau, pi^m) offline from a recorded bag, as the live em_learner did"),
 ]
 

@@ -13,7 +13,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from .bags import BagReader
+    from imitation_ros.bags import BagReader
     reader = BagReader(args.bag)      # a bad bag is a BagError, a UserError: one line, exit 2
     print(describe(reader))
     return 0
@@ -41,7 +41,7 @@ def describe(reader) -> str:
 
 
 def _offer(profile) -> str:
-    from .bags import qos_to_dict
+    from imitation_ros.bags import qos_to_dict
     qos = qos_to_dict(profile)
     depth = f" {qos['depth']}" if qos["history"] == "keep_last" else ""
     return f"{qos['reliability']}, {qos['durability']}, {qos['history']}{depth}"

@@ -3,7 +3,7 @@
 Importing this module registers ``imitation_ros/FlagWorld-v0``::
 
     import gymnasium as gym
-    import imitation_ros.gym_env  # noqa: F401  (registers the environment)
+    import imitation_ros.domain.gym_env  # noqa: F401  (registers the environment)
 
     env = gym.make("imitation_ros/FlagWorld-v0")                  # the paper's maze
     env = gym.make("imitation_ros/FlagWorld-v0", map_file="my.map", slip=0.2)
@@ -28,9 +28,9 @@ from pathlib import Path
 import gymnasium as gym
 from gymnasium import spaces
 
-from .domain.environment import GridEnvironment
-from .domain.gridmap import ACTION_NAMES, flagworld, load_map, parse_map
-from .domain.mdp import FlagWorldMDP
+from imitation_ros.domain.environment import GridEnvironment
+from imitation_ros.domain.gridmap import ACTION_NAMES, flagworld, load_map, parse_map
+from imitation_ros.domain.mdp import FlagWorldMDP
 
 ENV_ID = "imitation_ros/FlagWorld-v0"
 #: Steps before truncation when made through :func:`gymnasium.make` (overridable there).

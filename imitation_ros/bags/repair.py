@@ -30,8 +30,8 @@ from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, 
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
-from . import __version__
-from .errors import UserError
+from imitation_ros import __version__
+from imitation_ros.errors import UserError
 
 METADATA_FILE = "metadata.yaml"
 #: rosbag2 (Jazzy) metadata version: QoS policies by name, offered profiles as a YAML list.

@@ -1,0 +1,166 @@
+"""The configuration of a run, as the core uses it: the batch protocol's settings
+(:class:`ProtocolConfig`, with its :class:`EMSettings`) and a ROS run's (:class:`RunConfig`).
+
+Defaults and allowed values come from :mod:`imitation_ros.settings`; :data:`PROTOCOL_PARAMETERS`
+maps each field to its setting, which makes a RunConfig's ROS parameters and lets a bad value
+fail with the setting's name. ``imitation-ros launch`` keeps the RunConfig as JSON with its bag
+(``run.json`` and the bag's MCAP metadata record, see :mod:`imitation_ros.bags.format`) so an
+offline refit knows the seed, model, mode and schedule. No rclpy here.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+
+from imitation_ros import settings
+from imitation_ros.control.exploration import EpsilonSchedule
+from imitation_ros.domain.gridmap import GridMap, flagworld, parse_map
+from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.errors import UserError
+
+MODELS = settings.MODELS
+MODES = settings.MODES
+
+#: ProtocolConfig field (dotted for nested ones) -> the setting that defines it.
+PROTOCOL_PARAMETERS = {
+    "seed": "seed", "step": "refit_every", "t_max": "t_max", "slip": "slip", "gamma": "gamma",
+    "value_tol": "value_tol", "epsilon.start": "epsilon_start", "epsilon.end": "epsilon_end",
+    "epsilon.half_life": "epsilon_half_life", "em.n_iter": "em_n_iter", "em.tol": "em_tol",
+    "em.tau_prior": "tau_prior", "em.pi_prior": "pi_prior", "em.init": "em_init",
+}
+
+
+def _default(name: str):
+    return field(default=settings.default(name))
+
+
+def _check(value, name: str):
+    try:
+        return settings.get(name).check(value)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def _from_parameters(cls, prefix: str, params):
+    """A ``cls`` whose fields are the PROTOCOL_PARAMETERS ``prefix.field`` taken from ``params``
+    (any object with the settings as attributes, such as a node's declared parameters)."""
+    fields = {path.split(".", 1)[1]: getattr(params, name)
+              for path, name in PROTOCOL_PARAMETERS.items() if path.startswith(prefix + ".")}
+    try:
+        return cls(**fields)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+def epsilon_schedule(params) -> EpsilonSchedule:
+    """The observer's schedule from the ``epsilon_*`` settings in ``params``."""
+    return _from_parameters(EpsilonSchedule, "epsilon", params)
+
+
+def em_settings(params) -> "EMSettings":
+    """The EM options from the ``em_*``/prior settings in ``params``."""
+    return _from_parameters(EMSettings, "em", params)
+
+
+@dataclass(frozen=True)
+class EMSettings:
+    """The options of :class:`~imitation_ros.learning.em.ImitationEM` (its keyword names)."""
+
+    n_iter: int = _default("em_n_iter")
+    tol: float = _default("em_tol")
+    tau_prior: float = _default("tau_prior")
+    pi_prior: float = _default("pi_prior")
+    init: str = _default("em_init")
+
+    def __post_init__(self):
+        for name, value in asdict(self).items():
+            _check(value, PROTOCOL_PARAMETERS[f"em.{name}"])
+
+
+@dataclass(frozen=True)
+class ProtocolConfig:
+    """Every setting of a run of the batch protocol; ``map_text`` is the map itself, so results
+    carry it."""
+
+    map_text: str = field(default_factory=lambda: flagworld().text)
+    slip: float = _default("slip")
+    gamma: float = _default("gamma")
+    t_max: int = _default("t_max")
+    step: int = _default("refit_every")
+    seed: int = _default("seed")
+    value_tol: float = _default("value_tol")
+    epsilon: EpsilonSchedule = EpsilonSchedule()
+    em: EMSettings = EMSettings()
+
+    def __post_init__(self):
+        for path in ("slip", "gamma", "t_max", "step", "seed", "value_tol"):
+            _check(getattr(self, path), PROTOCOL_PARAMETERS[path])
+        if self.t_max % self.step:
+            raise UserError(f"t_max ({self.t_max}) must be a multiple of step ({self.step})")
+
+    def grid(self) -> GridMap:
+        return parse_map(self.map_text)
+
+    def mdp(self) -> FlagWorldMDP:
+        return FlagWorldMDP(self.grid(), slip=self.slip, gamma=self.gamma)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def parameters(self) -> dict:
+        """The protocol as ROS parameters (setting name -> value)."""
+        values = {}
+        for path, name in PROTOCOL_PARAMETERS.items():
+            value = self
+            for part in path.split("."):
+                value = getattr(value, part)
+            values[name] = settings.get(name).type(value)
+        return values
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ProtocolConfig":
+        data = dict(data)
+        try:
+            data["epsilon"] = EpsilonSchedule(**data.get("epsilon", {}))
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+        data["em"] = EMSettings(**data.get("em", {}))
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """A ROS run: the protocol, and the settings of the nodes that run it."""
+
+    protocol: ProtocolConfig
+    model: str = settings.default("model")
+    mode: str = settings.default("mode")
+    run: int = settings.default("run")
+    rate: float = settings.default("rate")
+    #: where the nodes read the map ("" = the shipped FlagWorld); protocol.map_text is its text
+    map_file: str = settings.default("map_file")
+
+    def __post_init__(self):
+        for name in ("model", "mode", "run", "rate"):
+            _check(getattr(self, name), name)
+
+    def parameters(self) -> dict:
+        """The ROS parameters of every node of the run (one ``/**`` block serves them all)."""
+        return {**self.protocol.parameters(), "mode": self.mode, "run": self.run,
+                "rate": float(self.rate), "map_file": self.map_file, "model": self.model,
+                "evaluate": True}
+
+    def to_json(self) -> str:
+        return json.dumps({"protocol": self.protocol.to_dict(), "model": self.model,
+                           "mode": self.mode, "run": self.run, "rate": self.rate,
+                           "map_file": self.map_file}, indent=1)
+
+    @classmethod
+    def from_json(cls, text: str) -> "RunConfig":
+        try:
+            data = json.loads(text)
+            protocol = ProtocolConfig.from_dict(data.pop("protocol"))
+            return cls(protocol=protocol, **data)
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise UserError(f"not an imitation_ros run config: {exc}") from None

@@ -1,0 +1,116 @@
+"""What every imitation_ros node shares: parameters declared from the settings table
+(:mod:`imitation_ros.settings`), the world they describe, and main().
+
+Nodes shut down cleanly on SIGINT and SIGTERM: the signal only sets a flag, the spin loop sees it
+within 0.1 s, the node's ``on_shutdown`` runs (the learner publishes its final estimate) and the
+process exits 0 without a traceback. A setting the user got wrong exits 2 with a one-line message;
+anything else is a real failure (traceback, exit 1).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from pathlib import Path
+from types import SimpleNamespace
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from imitation_ros import settings
+from imitation_ros.domain.gridmap import flagworld, load_map
+from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.errors import UserError
+
+def descriptor(setting: settings.Setting) -> ParameterDescriptor:
+    """The ROS descriptor of a setting: its help, its range or choices, read-only."""
+    out = ParameterDescriptor(description=setting.help, read_only=True)
+    constraint = setting.constraint()
+    if constraint:
+        out.additional_constraints = constraint
+    if setting.low is not None and setting.type is int:
+        out.integer_range = [IntegerRange(from_value=int(setting.low),
+                                          to_value=int(setting.high), step=1)]
+    elif setting.low is not None:
+        out.floating_point_range = [FloatingPointRange(
+            from_value=float(setting.low), to_value=float(min(setting.high, sys.float_info.max)),
+            step=0.0)]
+    return out
+
+
+def declare(node: Node, kind: str) -> SimpleNamespace:
+    """Declare the parameters of a ``kind`` node (``em_learner``, ...; its name may be remapped)
+    from the settings table, with their descriptors, and return their values. A value of the wrong type, out of
+    range or not among the choices is a UserError naming the parameter and what it allows."""
+    values = {}
+    for setting in settings.for_node(kind):
+        try:
+            node.declare_parameter(setting.name, setting.ros_default, descriptor(setting))
+        except InvalidParameterTypeException as exc:
+            raise UserError(f"parameter {setting.name!r}: expected "
+                            f"{setting.type.__name__}: {exc}") from None
+        except (InvalidParameterValueException, ParameterException) as exc:
+            raise UserError(f"parameter {setting.name!r} must be {setting.constraint()} "
+                            f"({exc.args[0] if exc.args else exc})") from None
+        value = node.get_parameter(setting.name).value
+        try:
+            values[setting.name] = setting.check(value)
+        except ValueError as exc:
+            raise UserError(f"parameter {exc}") from None
+    return SimpleNamespace(**values)
+
+
+def world_mdp(params) -> FlagWorldMDP:
+    """The true MDP of ``map_file`` (or FlagWorld), ``slip`` and ``gamma``."""
+    grid = load_map(Path(params.map_file)) if params.map_file else flagworld()
+    try:
+        return FlagWorldMDP(grid, slip=params.slip, gamma=params.gamma)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+class StopFlag:
+    """Set by SIGINT or SIGTERM; the spin loop checks it."""
+
+    def __init__(self):
+        self._event = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._set)
+
+    def _set(self, signum, frame) -> None:
+        self._event.set()
+
+    def __bool__(self) -> bool:
+        return self._event.is_set()
+
+
+def run_node(node_class, args=None) -> int:
+    """The standard main(): build the node, spin until a stop signal (or until the node sets
+    ``finished``, as the replayer does at the end of its bag), shut down."""
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = StopFlag()
+    node = None
+    try:
+        node = node_class()
+        # rclpy's events executor takes a message in ~10 us, the wait-set executors in ~200 us;
+        # it cannot pass MessageInfo, so a node that needs it (the recorder) sets executor_class
+        executor = getattr(node_class, "executor_class", EventsExecutor)()
+        executor.add_node(node)
+        while not stop and not getattr(node, "finished", False):
+            executor.spin_once(timeout_sec=0.1)
+        node.on_shutdown()
+        return 0
+    except UserError as exc:
+        name = node.get_name() if node is not None else node_class.__name__
+        print(f"{name}: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,297 @@
+"""Every setting of imitation_ros, defined once: its type (that of its default), default, range or
+choices, meaning, and the nodes that declare it.
+
+Everything else is generated from this table, so it cannot drift:
+
+- the core's configuration dataclasses (:mod:`imitation_ros.config`) take their defaults from
+  it and check their values against it;
+- every ROS node declares its parameters from it, with descriptors that carry the ranges
+  (``integer_range``/``floating_point_range``) and the choices (``additional_constraints``);
+- the command-line flags of ``imitation-ros launch`` and the experiments (:func:`add_flag`);
+- ``config/imitation.yaml`` and the parameters page of the docs (:func:`params_yaml`,
+  :func:`markdown_table`), whose committed copies a test compares with these.
+
+The table imports nothing of the package but the topic contract's names: it is the bottom
+layer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass
+
+from imitation_ros.messages import TOPIC_NAMES
+
+#: The nodes of a run, in start order (the launcher stops them in reverse).
+SYSTEM_NODES = ("recorder", "em_learner", "mentor_sim", "observer_agent")
+SIMULATORS = ("mentor_sim", "observer_agent")
+RUN_NODES = ("em_learner", *SIMULATORS)
+#: Every node with parameters (the replayer is not part of a run).
+NODES = (*SYSTEM_NODES, "replayer")
+
+#: Largest integer parameter (ROS parameters are int64).
+INT_MAX = 2 ** 63 - 1
+MODES = ("sync", "free")
+MODELS = ("unfactored", "factored")
+
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One setting. ``low``/``high`` bound a number (inclusive), ``choices`` a string;
+    ``shared`` settings go in the ``/**`` block of the parameter file (every node of a run
+    reads them), the others in the block of each node that declares them; ``flag`` is the
+    command-line flag where it differs from ``--name-with-dashes``."""
+
+    name: str
+    default: bool | int | float | str | tuple
+    help: str
+    nodes: tuple[str, ...]
+    low: int | float | None = None
+    high: int | float | None = None
+    choices: tuple[str, ...] = ()
+    shared: bool = False
+    flag: str = ""
+
+    @property
+    def type(self) -> type:
+        return list if isinstance(self.default, tuple) else type(self.default)
+
+    @property
+    def cli_flag(self) -> str:
+        return self.flag or "--" + self.name.replace("_", "-")
+
+    @property
+    def ros_default(self):
+        """The default as a ROS parameter value (a string array is a list)."""
+        return list(self.default) if isinstance(self.default, tuple) else self.default
+
+    def constraint(self) -> str:
+        """The allowed values in words ("" if any value of the type is)."""
+        if self.choices:
+            return "one of " + ", ".join(self.choices)
+        if self.low is not None:
+            if self.high in (INT_MAX, math.inf):
+                return f">= {self.low:g}"
+            return f"in [{self.low:g}, {self.high:g}]"
+        return ""
+
+    def check(self, value):
+        """``value`` if it is allowed, else a ValueError that says what is."""
+        if self.choices and value not in self.choices:
+            raise ValueError(f"{self.name} must be {self.constraint()}, got {value!r}")
+        if self.low is not None:
+            if isinstance(value, float) and not math.isfinite(value) or \
+                    not self.low <= value <= self.high:
+                raise ValueError(f"{self.name} must be {self.constraint()}, got {value!r}")
+        return value
+
+
+def _s(name, default, help, nodes, low=None, high=None, **kw) -> Setting:
+    if low is not None and high is None:
+        high = INT_MAX if isinstance(default, int) else math.inf
+    return Setting(name, default, help, tuple(nodes), low, high, **kw)
+
+
+_EVERY_RUN_NODE = RUN_NODES
+_WORLD_NODES = RUN_NODES           # the learner reads the world to evaluate
+SETTINGS: tuple[Setting, ...] = (
+    # -- the run ----------------------------------------------------------------------------------
+    _s("mode", "sync", "sync: lockstep per phase, deterministic (equals the batch protocol); "
+       "free: mentor and observer step at `rate` Hz", _EVERY_RUN_NODE, choices=MODES, shared=True),
+    _s("seed", 0, "seed of the run; each component draws from its own stream of it",
+       _EVERY_RUN_NODE, low=0, shared=True),
+    _s("run", 0, "run index (a second key of the random streams)", _EVERY_RUN_NODE, low=0,
+       shared=True),
+    _s("refit_every", 200, "the learner refits every this many mentor steps (the phase length "
+       "in sync mode)", _EVERY_RUN_NODE, low=1, shared=True, flag="--step"),
+    # -- the world --------------------------------------------------------------------------------
+    _s("map_file", "", "ASCII map file; empty = the shipped FlagWorld", _WORLD_NODES, shared=True,
+       flag="--map"),
+    _s("slip", 0.1, "probability of a perpendicular move (half to each side)", _WORLD_NODES,
+       low=0.0, high=1.0, shared=True),
+    _s("gamma", 0.99, "discount factor", _WORLD_NODES, low=0.0, high=0.9999, shared=True),
+    _s("value_tol", 1e-10, "value-iteration tolerance for the mentor's policy (and the "
+       "learner's evaluation)", ("em_learner", "mentor_sim"), low=1e-15, high=1.0, shared=True),
+    # -- the observer's exploration (the learner evaluates the observer's policy with it) ---------
+    _s("epsilon_start", 1.0, "epsilon at the observer's first step",
+       ("em_learner", "observer_agent"), low=0.0, high=1.0, shared=True),
+    _s("epsilon_end", 0.05, "the floor epsilon decays to", ("em_learner", "observer_agent"),
+       low=0.0, high=1.0, shared=True),
+    _s("epsilon_half_life", 1000.0, "observer steps over which epsilon halves",
+       ("em_learner", "observer_agent"), low=1e-6, shared=True),
+    # -- the simulators' pacing -------------------------------------------------------------------
+    _s("t_max", 5000, "steps to simulate, then idle (0 = no limit)", SIMULATORS, low=0),
+    _s("rate", 500.0, "steps per second in free mode", SIMULATORS, low=0.01, high=1e6),
+    _s("min_subscribers", 1, "publish nothing until this many subscribers match the node's "
+       "output (mentor/state, observer/experience, learner/diagnostics), so none misses the "
+       "start", RUN_NODES, low=0, high=1000),
+    _s("wait_for_learner", True, "free mode: start once the learner's first estimate arrives "
+       "(sync mode always waits for it)", SIMULATORS),
+    _s("resend_after", 5.0, "sync mode: seconds without the learner's next estimate after a "
+       "phase, then the phase's last message is sent again (it may have been lost); 0 = never",
+       SIMULATORS, low=0.0, high=3600.0),
+    # -- the learner ------------------------------------------------------------------------------
+    _s("model", "unfactored", "unfactored: tau over full states; factored: tau over locations "
+       "with the flags' deterministic CPT", ("em_learner",), choices=MODELS),
+    _s("n_states", 0, "number of states; 0 = from map_file", ("em_learner",), low=0),
+    _s("n_actions", 4, "number of actions", ("em_learner",), low=1, high=1024),
+    _s("factoring_file", "", "factored model: JSON of LocationFactoring.to_dict; empty = "
+       "derived from map_file", ("em_learner",)),
+    _s("em_n_iter", 200, "at most this many EM iterations per fit", ("em_learner",), low=1,
+       high=1_000_000, flag="--n-iter"),
+    _s("em_tol", 1e-6, "EM stops when the objective per transition improves by less than this",
+       ("em_learner",), low=0.0, high=1.0, flag="--tol"),
+    _s("tau_prior", 1e-3, "Dirichlet pseudo-count per outcome of tau", ("em_learner",), low=0.0,
+       high=1e6),
+    _s("pi_prior", 1e-2, "Dirichlet pseudo-count per action of pi^m", ("em_learner",), low=0.0,
+       high=1e6),
+    _s("em_init", "random", "random or prior initialisation of each fit", ("em_learner",),
+       choices=("random", "prior")),
+    _s("dynamics_every", 0, "publish learner/dynamics every this many fits too (0 = only at "
+       "shutdown; unfactored it is S*A*S doubles)", ("em_learner",), low=0),
+    _s("evaluate", False, "report errors against the true world (map_file, slip, gamma) and the "
+       "observer's epsilon schedule", ("em_learner",)),
+    _s("checkpoint_path", "", "learner checkpoint (.npz): resumed from at start if it exists, "
+       "written atomically every checkpoint_every fits and at shutdown; empty = none",
+       ("em_learner",)),
+    _s("checkpoint_every", 1, "write the checkpoint every this many fits (0 = only at shutdown)",
+       ("em_learner",), low=0),
+    # -- the recorder -----------------------------------------------------------------------------
+    _s("topics", TOPIC_NAMES, "topics to record; relative names resolve in the node's "
+       "namespace (default: every topic of the contract)", ("recorder",)),
+    _s("bag", "", "bag directory to create; empty = bags/rosbag2_<date>-<time>", ("recorder",)),
+    _s("chunk_size", 768 * 1024, "MCAP chunk size in bytes (uncompressed)", ("recorder",),
+       low=1, high=2 ** 31),
+    _s("compression", "none", "chunk compression: none (rosbag2's default) or zstd",
+       ("recorder",), choices=("none", "zstd")),
+    _s("run_config", "", "the run's settings (JSON), kept in the bag's MCAP metadata record "
+       "imitation_ros/run for offline refits", ("recorder",)),
+    _s("depth", 10000, "queue depth of every subscription (at least the contract's)",
+       ("recorder",), low=1, high=1_000_000),
+    _s("discovery_period", 0.5, "seconds between looks for publishers of topics outside the "
+       "contract", ("recorder",), low=0.01, high=3600.0),
+    _s("drain_timeout", 2.0, "at shutdown, seconds to keep taking queued messages",
+       ("recorder",), low=0.0, high=3600.0),
+    # -- the replayer -----------------------------------------------------------------------------
+    _s("bag", "", "the bag to replay (a rosbag2 directory or an .mcap file)", ("replayer",)),
+    _s("rate", 1.0, "speed-up of the recorded timing; 0 = as fast as the subscribers "
+       "acknowledge", ("replayer",), low=0.0, high=1e6),
+    _s("min_subscribers", 0, "before the first message, wait until this many subscribers match "
+       "every replayed topic", ("replayer",), low=0, high=1000),
+    _s("wait_timeout", 30.0, "seconds to wait for subscribers or acknowledgements before giving "
+       "up (exit 2)", ("replayer",), low=0.0, high=86400.0),
+    _s("depth", 1000, "publisher depth where the recording does not say (DDS does not announce "
+       "history depth)", ("replayer",), low=1, high=1_000_000),
+)
+
+
+def _index() -> dict[tuple[str, str], Setting]:
+    index = {}
+    for setting in SETTINGS:
+        for node in setting.nodes:
+            if (node, setting.name) in index:
+                raise AssertionError(f"{node} declares {setting.name} twice")
+            index[node, setting.name] = setting
+    return index
+
+
+_BY_NODE = _index()
+
+
+def get(name: str, node: str = "em_learner") -> Setting:
+    """The setting ``name`` as ``node`` declares it (by default the learner's, else the run
+    nodes' meaning)."""
+    for candidate in (node, *RUN_NODES, "recorder"):
+        if (candidate, name) in _BY_NODE:
+            return _BY_NODE[candidate, name]
+    raise KeyError(name)
+
+
+def default(name: str, node: str = "em_learner"):
+    return get(name, node).default
+
+
+def for_node(node: str) -> tuple[Setting, ...]:
+    """The settings ``node`` declares, in table order."""
+    if node not in NODES:
+        raise KeyError(node)
+    return tuple(s for s in SETTINGS if node in s.nodes)
+
+
+# -- command-line flags -----------------------------------------------------------------------------
+def _parser_type(setting: Setting):
+    kind = setting.type
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind.__name__}, got {text!r}") from None
+        try:
+            return setting.check(value)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = kind.__name__     # argparse names the type in its messages
+    return parse
+
+
+def add_flag(parser: argparse.ArgumentParser, name: str, node: str = "em_learner",
+             **overrides) -> None:
+    """Add the flag of setting ``name`` (type, default, range and help from the table);
+    ``overrides`` replace argparse keywords (e.g. ``choices`` with an extra one)."""
+    setting = get(name, node)
+    kwargs: dict = {"default": setting.default, "help": f"{setting.help} "
+                    f"(default {setting.default!r})".replace("%", "%%")}
+    if setting.type is bool:
+        kwargs["action"] = argparse.BooleanOptionalAction
+    elif setting.choices:
+        kwargs["choices"] = setting.choices
+    else:
+        kwargs["type"] = _parser_type(setting)
+    kwargs.update(overrides)
+    parser.add_argument(setting.cli_flag, dest=name, **kwargs)
+
+
+# -- the parameter file and the docs ------------------------------------------------------------------
+def params_yaml() -> str:
+    """config/imitation.yaml: the shared settings under ``/**``, then a block per node of a run
+    with the defaults of the settings only it reads."""
+    lines = ["# Parameters of the imitation_ros nodes, generated from imitation_ros/settings.py",
+             "# (ros2 run imitation_ros NODE --ros-args --params-file config/imitation.yaml).",
+             "# `/**` applies to every node in any namespace; the node blocks add their own.",
+             "/**:", "  ros__parameters:"]
+    lines += [_yaml_line(s) for s in SETTINGS if s.shared]
+    for node in SYSTEM_NODES:
+        own = [s for s in for_node(node) if not s.shared]
+        if own:
+            lines += ["", f"{node}:", "  ros__parameters:"] + [_yaml_line(s) for s in own]
+    return "\n".join(lines) + "\n"
+
+
+def _yaml_line(setting: Setting) -> str:
+    value = setting.ros_default
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, float):
+        # YAML reads 1e-10 as a string: the mantissa needs its point
+        mantissa, e, exponent = repr(value).partition("e")
+        text = (mantissa if "." in mantissa else mantissa + ".0") + e + exponent
+    else:
+        text = json.dumps(value)
+    return f"    {setting.name}: {text}"
+
+
+def markdown_table(nodes=NODES) -> str:
+    """The parameters of ``nodes`` as a Markdown table (docs/ros.md holds this)."""
+    rows = ["| parameter | nodes | type | default | allowed | meaning |",
+            "|---|---|---|---|---|---|"]
+    for s in SETTINGS:
+        used = [n for n in s.nodes if n in nodes]
+        if used:
+            rows.append(f"| `{s.name}` | {', '.join(used)} | {s.type.__name__} | "
+                        f"`{s.ros_default!r}` | {s.constraint() or '-'} | {s.help} |")
+    return "\n".join(rows)
