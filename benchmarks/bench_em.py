@@ -40,10 +40,10 @@ import numpy as np
 from tqdm import tqdm
 
 from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
+from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.control.mentor import Mentor
 from imitation_ros.learning.em import ImitationEM
 from imitation_ros.learning.statistics import TransitionCounts
 from imitation_ros.seeding import component_rng

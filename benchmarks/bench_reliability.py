@@ -178,7 +178,8 @@ def load(rate: float, seconds: float, directory: Path, refit_every: int = 5000) 
     span = (times[-1] - times[0]) / 1e9 if len(times) > 1 else 0.0
     warm = [s for s in samples if s["t"] >= seconds / 5]     # after start-up and the first fits
     return {
-        "rate": rate, "seconds": seconds, "published_steps": published, "recorded_steps": len(steps),
+        "rate": rate, "seconds": seconds, "published_steps": published,
+        "recorded_steps": len(steps),
         "missing_steps": len(set(range(published)) - set(steps)),
         "duplicate_steps": len(steps) - len(set(steps)),
         "steps_per_s": (len(steps) - 1) / span if span else 0.0,

@@ -94,9 +94,8 @@ def closed_loop(mode: str, t_max: int) -> dict:
     """One run of the three nodes: the learner's fits and the seconds of each stage."""
     import yaml
 
-    from imitation_ros.config import ProtocolConfig
+    from imitation_ros.config import ProtocolConfig, RunConfig
     from imitation_ros.ros.launcher import node_parameters, run_nodes
-    from imitation_ros.config import RunConfig
 
     run_config = RunConfig(ProtocolConfig(t_max=t_max), mode=mode, rate=FREE_RATE)
     with tempfile.TemporaryDirectory(prefix="bench-ros-") as tmp:

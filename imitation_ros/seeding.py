@@ -15,5 +15,6 @@ def component_rng(seed: int, component: str, run: int = 0) -> np.random.Generato
         raise ValueError(f"unknown component {component!r}; expected one of {sorted(COMPONENTS)}")
     if seed < 0 or run < 0:
         raise ValueError("seed and run must be >= 0")
-    sequence = np.random.SeedSequence(entropy=int(seed), spawn_key=(int(run), COMPONENTS[component]))
+    sequence = np.random.SeedSequence(entropy=int(seed),
+                                      spawn_key=(int(run), COMPONENTS[component]))
     return np.random.default_rng(sequence)

@@ -221,7 +221,7 @@ def for_node(node: str) -> tuple[Setting, ...]:
     return tuple(s for s in SETTINGS if node in s.nodes)
 
 
-# -- command-line flags -----------------------------------------------------------------------------
+# -- command-line flags ------------------------------------------------------------------------
 def _parser_type(setting: Setting):
     kind = setting.type
 
@@ -256,7 +256,7 @@ def add_flag(parser: argparse.ArgumentParser, name: str, node: str = "em_learner
     parser.add_argument(setting.cli_flag, dest=name, **kwargs)
 
 
-# -- the parameter file and the docs ------------------------------------------------------------------
+# -- the parameter file and the docs ------------------------------------------------------------
 def params_yaml() -> str:
     """config/imitation.yaml: the shared settings under ``/**``, then a block per node of a run
     with the defaults of the settings only it reads."""

@@ -6,10 +6,11 @@ The recorder writes bags/rosbag2_<date>-<time> in the current directory."""
 import os
 
 from ament_index_python.packages import get_package_share_directory
+from launch_ros.actions import Node
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
 
 ARGUMENTS = {"mode": "sync", "model": "unfactored", "seed": "0", "t_max": "5000",
              "rate": "100.0", "evaluate": "true"}

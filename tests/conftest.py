@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from support.ros_support import NodeProcesses
+
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 80))
 
@@ -58,3 +60,38 @@ def no_process_outlives_its_test():
             except ProcessLookupError:
                 pass
         pytest.fail("the test left processes running: " + "; ".join(commands), pytrace=False)
+
+
+@pytest.fixture
+def nodes(tmp_path):
+    procs = NodeProcesses(tmp_path)
+    yield procs
+    procs.kill_all()
+
+
+@pytest.fixture
+def ros_context():
+    """(context, executor) of our own: test-side nodes join it; torn down after the test."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    yield context, executor
+    nodes = executor.get_nodes()        # (shutdown forgets them, and a node left alive stays
+    executor.shutdown()                 # matched: a later test would count its subscriptions)
+    for node in nodes:
+        node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def monitor(ros_context):
+    """A RunMonitor on its own rclpy context, with its executor."""
+    from imitation_ros.ros.monitor import RunMonitor
+
+    context, executor = ros_context
+    node = RunMonitor(context=context, dynamics=True)
+    executor.add_node(node)
+    return node, executor

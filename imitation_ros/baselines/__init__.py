@@ -11,13 +11,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from imitation_ros.control.exploration import EpsilonSchedule
-from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.baselines.agent import Agent
 from imitation_ros.baselines.bayesian_q import BayesianQLearning
 from imitation_ros.baselines.model_based import PSRL, ModelBasedBayes, PrioritizedSweeping, RMax
 from imitation_ros.baselines.observation import BCO, ImplicitImitation, MentorAgent
-from imitation_ros.baselines.qlearning import BoltzmannQLearning, EpsilonGreedyQLearning, IEQLPlus, UniformQLearning
+from imitation_ros.baselines.qlearning import (
+    BoltzmannQLearning,
+    EpsilonGreedyQLearning,
+    IEQLPlus,
+    UniformQLearning,
+)
+from imitation_ros.control.exploration import EpsilonSchedule
+from imitation_ros.domain.mdp import FlagWorldMDP
 
 #: method id -> (class, keyword settings). ``r_max`` (the task's largest reward) and the
 #: mentor's ``actions`` are filled in by :func:`make_agent`.

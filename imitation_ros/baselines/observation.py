@@ -23,9 +23,9 @@ import collections
 
 import numpy as np
 
-from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.baselines.agent import Agent
 from imitation_ros.baselines.model import DirichletModel, TabularModel
+from imitation_ros.control.exploration import EpsilonSchedule
 
 
 class MentorCounts:

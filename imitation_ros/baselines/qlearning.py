@@ -14,8 +14,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import special
 
-from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.baselines.agent import Agent
+from imitation_ros.control.exploration import EpsilonSchedule
 
 
 class QLearning(Agent):

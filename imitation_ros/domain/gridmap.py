@@ -162,5 +162,6 @@ def builtin_map_path(name: str = "flagworld") -> Path:
 
 
 def flagworld() -> GridMap:
-    """The FlagWorld maze of the paper (Dearden, Friedman & Russell 1998): 6x7, 33 cells, 3 flags."""
+    """The FlagWorld maze of the paper (Dearden, Friedman & Russell 1998): 6x7, 33 cells,
+    3 flags."""
     return load_map(builtin_map_path("flagworld"))

@@ -198,7 +198,8 @@ class FlagWorldMDP:
                                  shape=(self.n_states, self.n_states))
 
     def sample_next(self, state: int, action: int, u: float) -> int:
-        """The next state for a uniform draw ``u`` in [0, 1) (the simulators' one source of chance)."""
+        """The next state for a uniform draw ``u`` in [0, 1) (the simulators' one source of
+        chance)."""
         p = self.probs[state, action]
         if u < p[0]:
             return int(self.next_states[state, action, 0])

@@ -13,18 +13,26 @@ from concurrent.futures import ProcessPoolExecutor
 
 from tqdm import tqdm
 
+from imitation_ros.config import MODELS, EMSettings, ProtocolConfig
 from imitation_ros.control.exploration import EpsilonSchedule
+from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.errors import UserError
-from imitation_ros.learning.em import ImitationEM
-from imitation_ros.learning.evaluation import dynamics_errors, mean_over, policy_errors
-from imitation_ros.learning.statistics import TransitionCounts
-from imitation_ros.experiments.arguments import add_batch_arguments, add_world_arguments, positive_int
-from imitation_ros.config import MODELS, EMSettings, ProtocolConfig
+from imitation_ros.experiments.arguments import (
+    add_batch_arguments,
+    add_world_arguments,
+    positive_int,
+)
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.control.mentor import Mentor
-from imitation_ros.learning.evaluation import PhaseMetrics
 from imitation_ros.experiments.summary import mean_interval
+from imitation_ros.learning.em import ImitationEM
+from imitation_ros.learning.evaluation import (
+    PhaseMetrics,
+    dynamics_errors,
+    mean_over,
+    policy_errors,
+)
+from imitation_ros.learning.statistics import TransitionCounts
 
 #: The curves written to results.json (each as mean / lo / hi over runs).
 CURVES = ("pi_error", "pi_error_visited", "tau_error", "tau_error_visited", "reward",
@@ -151,7 +159,8 @@ def summary_table(results: dict) -> str:
                 value = entry[name]["mean"][i]
                 return float("nan") if value is None else value
             ratio = m("value_start") / results["mentor_value_start"]
-            lines.append(f"{model:<11} {T[i]:>5} {m('pi_error'):>7.3f} {m('pi_error_visited'):>7.3f}"
-                         f" {m('tau_error'):>7.3f} {m('tau_error_visited'):>7.3f}"
+            lines.append(f"{model:<11} {T[i]:>5} {m('pi_error'):>7.3f}"
+                         f" {m('pi_error_visited'):>7.3f} {m('tau_error'):>7.3f}"
+                         f" {m('tau_error_visited'):>7.3f}"
                          f" {m('reward'):>7.2f} {m('value_start'):>6.3f} {ratio:>5.2f}")
     return "\n".join(lines)

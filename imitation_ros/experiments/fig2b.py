@@ -36,16 +36,20 @@ import numpy as np
 from tqdm import tqdm
 
 from imitation_ros.baselines import make_agent
+from imitation_ros.config import ProtocolConfig
+from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, load_map, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
-from imitation_ros.seeding import component_rng
-from imitation_ros.experiments.arguments import add_batch_arguments, add_world_arguments, positive_int
+from imitation_ros.experiments.arguments import (
+    add_batch_arguments,
+    add_world_arguments,
+    positive_int,
+)
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.control.mentor import Mentor
-from imitation_ros.config import ProtocolConfig
 from imitation_ros.experiments.summary import mean_interval
+from imitation_ros.seeding import component_rng
 
 #: ParamImit's two models (the core's ImitationRun model names).
 PARAMIMIT = {"paramimit": "unfactored", "paramimit_factored": "factored"}

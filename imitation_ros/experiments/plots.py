@@ -55,7 +55,8 @@ def plot_fig2a(results: dict, path: Path, title: str | None = None) -> Path:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     runs = results["config"]["runs"]
-    fig.suptitle(title or f"EM imitation learning on {results['config'].get('map_name', 'FlagWorld')}"
+    map_name = results["config"].get("map_name", "FlagWorld")
+    fig.suptitle(title or f"EM imitation learning on {map_name}"
                  f" ({runs} runs, mean and 95% interval)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

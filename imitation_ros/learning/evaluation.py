@@ -11,8 +11,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from imitation_ros.control.exploration import (EpsilonSchedule, ObserverPolicy,
-                                               epsilon_greedy_policy, greedy_sets)
+from imitation_ros.control.exploration import (
+    EpsilonSchedule,
+    ObserverPolicy,
+    epsilon_greedy_policy,
+    greedy_sets,
+)
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.control.planning import evaluate_policy
 from imitation_ros.domain.mdp import FlagWorldMDP

@@ -19,12 +19,28 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 
 from imitation_ros import messages
-from imitation_ros.messages import (DYNAMICS_LABELS, EXPERIENCE_LABEL, FRAME_ID, FREE,
-                                    MENTOR_STATE_LABEL, OCCUPIED, POLICY_LABELS, ContractError,
-                                    Experience, MentorState, decode_diagnostics,
-                                    decode_dynamics, decode_experience, decode_map,
-                                    decode_mentor_state, decode_policy, decode_pose,
-                                    format_value, parse_value, strides)
+from imitation_ros.messages import (
+    DYNAMICS_LABELS,
+    EXPERIENCE_LABEL,
+    FRAME_ID,
+    FREE,
+    MENTOR_STATE_LABEL,
+    OCCUPIED,
+    POLICY_LABELS,
+    ContractError,
+    Experience,
+    MentorState,
+    decode_diagnostics,
+    decode_dynamics,
+    decode_experience,
+    decode_map,
+    decode_mentor_state,
+    decode_policy,
+    decode_pose,
+    format_value,
+    parse_value,
+    strides,
+)
 
 __all__ = ["ContractError", "Experience", "MentorState", "Topic", "TOPICS", "decode_diagnostics",
            "decode_dynamics", "decode_experience", "decode_map", "decode_mentor_state",

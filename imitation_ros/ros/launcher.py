@@ -25,10 +25,9 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
+from imitation_ros.config import MODELS, ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.errors import UserError
-from imitation_ros.config import MODELS, ProtocolConfig
-from imitation_ros.config import RunConfig
 
 #: Start order; stopped in the reverse order (the recorder last).
 NODES = ("recorder", "em_learner", "mentor_sim", "observer_agent")
@@ -198,8 +197,8 @@ def _logs(logs: Path, procs) -> str:
 
 def curve_results(run_config: RunConfig, fits: list[dict]) -> dict:
     """The run's learning curve in the results.json form of `experiment fig2a` (one run)."""
-    from imitation_ros.experiments.fig2a import collect_results
     from imitation_ros.control.mentor import Mentor
+    from imitation_ros.experiments.fig2a import collect_results
     from imitation_ros.learning.evaluation import metrics_from_values
 
     config = run_config.protocol

@@ -17,8 +17,11 @@ from types import SimpleNamespace
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -27,6 +30,7 @@ from imitation_ros import settings
 from imitation_ros.domain.gridmap import flagworld, load_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
+
 
 def descriptor(setting: settings.Setting) -> ParameterDescriptor:
     """The ROS descriptor of a setting: its help, its range or choices, read-only."""
@@ -46,8 +50,9 @@ def descriptor(setting: settings.Setting) -> ParameterDescriptor:
 
 def declare(node: Node, kind: str) -> SimpleNamespace:
     """Declare the parameters of a ``kind`` node (``em_learner``, ...; its name may be remapped)
-    from the settings table, with their descriptors, and return their values. A value of the wrong type, out of
-    range or not among the choices is a UserError naming the parameter and what it allows."""
+    from the settings table, with their descriptors, and return their values. A value of the
+    wrong type, out of range or not among the choices is a UserError naming the parameter and
+    what it allows."""
     values = {}
     for setting in settings.for_node(kind):
         try:

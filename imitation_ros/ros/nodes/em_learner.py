@@ -20,16 +20,16 @@ from pathlib import Path
 from rclpy.duration import Duration
 from rclpy.node import Node
 
-from imitation_ros.domain.mdp import LocationFactoring
-from imitation_ros.errors import UserError
 from imitation_ros.config import em_settings, epsilon_schedule
 from imitation_ros.control.mentor import Mentor
+from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import save_checkpoint
-from imitation_ros.ros import contract
 from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.session import LearnerSession
-from imitation_ros.ros.runtime import declare, run_node, world_mdp
+from imitation_ros.ros import contract
 from imitation_ros.ros.nodes.simulator import WAIT_PERIOD
+from imitation_ros.ros.runtime import declare, run_node, world_mdp
 
 #: Rejected messages are logged at most once per this many seconds (the diagnostics count all).
 REJECTION_LOG_PERIOD = 5.0

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import sys
 
-from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.control.mentor import Mentor
-from imitation_ros.seeding import component_rng
+from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.ros import contract
-from imitation_ros.ros.runtime import run_node
 from imitation_ros.ros.nodes.simulator import SimulatorNode
+from imitation_ros.ros.runtime import run_node
+from imitation_ros.seeding import component_rng
 
 
 class MentorSim(SimulatorNode):

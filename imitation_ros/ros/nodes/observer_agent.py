@@ -12,10 +12,10 @@ import sys
 from imitation_ros.config import epsilon_schedule
 from imitation_ros.control.exploration import ObserverPolicy
 from imitation_ros.domain.environment import GridEnvironment
-from imitation_ros.seeding import component_rng
 from imitation_ros.ros import contract
-from imitation_ros.ros.runtime import run_node
 from imitation_ros.ros.nodes.simulator import SimulatorNode
+from imitation_ros.ros.runtime import run_node
+from imitation_ros.seeding import component_rng
 
 
 class ObserverAgent(SimulatorNode):

@@ -20,14 +20,16 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from imitation_ros.bags import (DEFAULT_CHUNK_SIZE, BagWriter, message_class, message_definition,
-                    type_name_of)
+from imitation_ros.bags import (
+    BagWriter,
+    message_class,
+    message_definition,
+    type_name_of,
+)
+from imitation_ros.bags.format import METADATA_RECORD
 from imitation_ros.errors import UserError
 from imitation_ros.ros.contract import TOPICS
 from imitation_ros.ros.runtime import declare, run_node
-from imitation_ros.bags.format import METADATA_RECORD
-
-
 
 #: At most this many queued messages are taken per executor callback (then others get a turn).
 BATCH = 1000

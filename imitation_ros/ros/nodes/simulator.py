@@ -21,7 +21,6 @@ import time
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
 
-from imitation_ros.errors import UserError
 from imitation_ros.ros import contract
 from imitation_ros.ros.runtime import declare, world_mdp
 

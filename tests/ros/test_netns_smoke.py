@@ -4,7 +4,8 @@ import json
 import subprocess
 
 import pytest
-from netns import NamespacesUnavailable, VethLink, namespaces, root_interfaces
+
+from support.netns import NamespacesUnavailable, VethLink, namespaces, root_interfaces
 
 pytestmark = pytest.mark.ros
 

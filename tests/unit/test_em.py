@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
+from imitation_ros.config import ProtocolConfig
 from imitation_ros.control.planning import value_iteration
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.config import ProtocolConfig
 from imitation_ros.learning.em import ImitationEM
 from imitation_ros.learning.evaluation import dynamics_errors, policy_errors
 from imitation_ros.learning.learner import ImitationLearner

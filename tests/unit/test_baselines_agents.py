@@ -3,15 +3,15 @@ and the learners' building blocks do what they claim."""
 
 import numpy as np
 import pytest
-from baseline_support import explore
 
 from imitation_ros.baselines import BASELINES, make_agent
 from imitation_ros.baselines.model import TabularModel
 from imitation_ros.baselines.model_based import stack_models
+from imitation_ros.control.mentor import Mentor
 from imitation_ros.control.planning import deterministic_policy, evaluate_policy, value_iteration
 from imitation_ros.domain.gridmap import flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.control.mentor import Mentor
+from support.baseline_support import explore
 
 #: A chain where the flag lies behind the start: the agent must discover that going west first
 #: (two steps) pays more than walking straight to the goal.

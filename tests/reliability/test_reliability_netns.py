@@ -10,13 +10,12 @@ from dataclasses import asdict
 
 import numpy as np
 import pytest
-from netns import NamespacesUnavailable, VethLink
-from ros_support import node_command, params_file
 
+from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.config import ProtocolConfig
 from imitation_ros.learning.evaluation import metrics_from_values
-from imitation_ros.config import RunConfig
+from support.netns import NamespacesUnavailable, VethLink
+from support.ros_support import node_command, params_file
 
 pytestmark = pytest.mark.ros
 T_MAX = 600

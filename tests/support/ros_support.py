@@ -71,38 +71,3 @@ class NodeProcesses:
     def describe(self) -> str:
         return "\n".join(f"--- {name} (exit {p.poll()}):\n{self.stderr(name)[-2000:]}"
                          for name, p in self.procs.items())
-
-
-@pytest.fixture
-def nodes(tmp_path):
-    procs = NodeProcesses(tmp_path)
-    yield procs
-    procs.kill_all()
-
-
-@pytest.fixture
-def ros_context():
-    """(context, executor) of our own: test-side nodes join it; torn down after the test."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-
-    context = rclpy.Context()
-    rclpy.init(context=context)
-    executor = SingleThreadedExecutor(context=context)
-    yield context, executor
-    nodes = executor.get_nodes()        # (shutdown forgets them, and a node left alive stays
-    executor.shutdown()                 # matched: a later test would count its subscriptions)
-    for node in nodes:
-        node.destroy_node()
-    rclpy.shutdown(context=context)
-
-
-@pytest.fixture
-def monitor(ros_context):
-    """A RunMonitor on its own rclpy context, with its executor."""
-    from imitation_ros.ros.monitor import RunMonitor
-
-    context, executor = ros_context
-    node = RunMonitor(context=context, dynamics=True)
-    executor.add_node(node)
-    return node, executor

@@ -6,7 +6,6 @@ These check correctness of the benchmark (its naive reference and its pgmpy set-
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +16,8 @@ from benchmarks.bench_em import MODELS, Budget, NaiveEM, pgmpy_fit, simulate
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.learning.em import ImitationEM
+from support import REPO as ROOT
 
-ROOT = Path(__file__).resolve().parents[1]
 AGREE = 1e-9
 
 

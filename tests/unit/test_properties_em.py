@@ -3,12 +3,12 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from strategies import map_texts
 
 from imitation_ros.domain.gridmap import parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.learning.em import ImitationEM
 from imitation_ros.learning.statistics import TransitionCounts
+from support.strategies import map_texts
 
 PROPERTY = settings(max_examples=150, deadline=None)
 

@@ -2,12 +2,19 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import integrate, stats
 
-from imitation_ros.baselines.bayesian_q import (expected_excess, expected_shortfall,
-                                                mixture_update, moment_update, myopic_vpi,
-                                                project_mixture, return_moments)
+from imitation_ros.baselines.bayesian_q import (
+    expected_excess,
+    expected_shortfall,
+    mixture_update,
+    moment_update,
+    myopic_vpi,
+    project_mixture,
+    return_moments,
+)
 
 finite = dict(allow_nan=False, allow_infinity=False)
 

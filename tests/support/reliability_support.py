@@ -7,14 +7,13 @@ import math
 from dataclasses import asdict
 
 import numpy as np
-import pytest
 
+from imitation_ros.config import EMSettings, ProtocolConfig
 from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
+from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.config import EMSettings, ProtocolConfig
-from imitation_ros.control.mentor import Mentor
 from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.seeding import component_rng
 

@@ -3,10 +3,10 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from strategies import grid_text, map_grids, map_texts
 
 from imitation_ros.domain.gridmap import MAP_CHARACTERS, MapError, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
+from support.strategies import grid_text, map_grids, map_texts
 
 PROPERTY = settings(max_examples=150, deadline=None)
 

@@ -6,26 +6,23 @@ import signal
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.duration import Duration
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rclpy.serialization import serialize_message
-from ros_support import monitor, ros_context, node_command, nodes, params_file  # noqa: F401
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Int64MultiArray, String
 
 from imitation_ros.bags import BagReader, BagWriter, type_hash, type_name_of
-from imitation_ros.cli.main import main
-from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.config import ProtocolConfig
+from imitation_ros.bags.format import METADATA_RECORD
 from imitation_ros.bags.refit import refit
+from imitation_ros.cli.main import main
+from imitation_ros.config import ProtocolConfig, RunConfig
+from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import spin_until
-from imitation_ros.bags.format import METADATA_RECORD
-from imitation_ros.config import RunConfig
+from support.ros_support import node_command, params_file
 
 pytestmark = pytest.mark.ros
 N = 500
@@ -47,7 +44,7 @@ def wait_matched(executor, publishers, alive, timeout=20.0):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_recorder_records_everything_and_closes_the_bag_on_a_signal(ros, nodes, tmp_path,  # noqa: F811
+def test_recorder_records_everything_and_closes_the_bag_on_a_signal(ros, nodes, tmp_path,
                                                                    sig):
     node, executor = ros
     bag = tmp_path / "bag"
@@ -61,7 +58,8 @@ def test_recorder_records_everything_and_closes_the_bag_on_a_signal(ros, nodes, 
     observer = node.create_publisher(contract.OBSERVER_EXPERIENCE.msg_type,
                                      contract.OBSERVER_EXPERIENCE.name,
                                      contract.OBSERVER_EXPERIENCE.qos)
-    chatter = node.create_publisher(String, "chatter", QoSProfile(depth=100))   # not in the contract
+    # not in the contract
+    chatter = node.create_publisher(String, "chatter", QoSProfile(depth=100))
     wait_matched(executor, [mentor, observer, chatter], nodes.alive)
     for step in range(N):
         mentor.publish(contract.encode_mentor_state(step, step == 0, step % 11))
@@ -98,7 +96,7 @@ def test_recorder_records_everything_and_closes_the_bag_on_a_signal(ros, nodes, 
     assert (bag / "metadata.yaml").is_file()
 
 
-def test_recorder_refuses_an_existing_bag(nodes, tmp_path):  # noqa: F811
+def test_recorder_refuses_an_existing_bag(nodes, tmp_path):
     bag = tmp_path / "taken"
     bag.mkdir()
     (bag / "something").write_text("x")
@@ -122,7 +120,7 @@ def write_stream_bag(path, n, spacing_ns=500_000):
 
 
 @pytest.mark.parametrize("rate", [0.0, 5.0])
-def test_replayer_delivers_every_message_in_order(ros, nodes, tmp_path, rate):  # noqa: F811
+def test_replayer_delivers_every_message_in_order(ros, nodes, tmp_path, rate):
     node, executor = ros
     n = 1500 if rate == 0 else 300
     bag = write_stream_bag(tmp_path / "bag", n)
@@ -199,7 +197,7 @@ def test_learn_reports_a_bad_bag_in_one_line(tmp_path, capsys):
     assert "no bag at" in capsys.readouterr().err
 
 
-def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, monitor, tmp_path):  # noqa: F811
+def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, monitor, tmp_path):
     path, config, _ = protocol_bag
     node, executor = monitor
     run_config = RunConfig(config, model="factored")

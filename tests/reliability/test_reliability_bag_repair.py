@@ -13,9 +13,9 @@ from mcap.writer import CompressionType, Writer
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 
-from imitation_ros.bags.repair import METADATA_FILE, repair
 from imitation_ros.bags import BagReader, BagWriter
 from imitation_ros.bags.qos import qos_from_dict
+from imitation_ros.bags.repair import METADATA_FILE, repair
 from imitation_ros.cli.main import main
 from imitation_ros.errors import UserError
 

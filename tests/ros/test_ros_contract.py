@@ -8,10 +8,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.ros import contract
-from imitation_ros.config import RunConfig
-from imitation_ros.config import ProtocolConfig
 
 steps = st.integers(0, 2 ** 40)
 states = st.integers(0, 10 ** 6)
@@ -114,7 +113,8 @@ def test_run_config_json_round_trip():
 
 
 def test_encoded_messages_share_no_fields():
-    first, second = contract.encode_mentor_state(0, True, 1), contract.encode_mentor_state(1, False, 2)
+    first = contract.encode_mentor_state(0, True, 1)
+    second = contract.encode_mentor_state(1, False, 2)
     first.layout.dim[0].label = "changed"
     assert second.layout.dim[0].label == contract.MENTOR_STATE_LABEL
     a, b = contract.encode_experience(0, True, 1, -1), contract.encode_experience(1, False, 2, 3)

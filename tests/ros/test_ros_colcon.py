@@ -7,12 +7,12 @@ import sys
 from pathlib import Path
 
 import pytest
-from ros_support import monitor, ros_context, nodes  # noqa: F401
 
 from imitation_ros.ros.monitor import spin_until
+from support import REPO
 
 pytestmark = pytest.mark.ros
-REPO = Path(__file__).resolve().parents[1]
+
 EXECUTABLES = ("mentor_sim", "observer_agent", "em_learner")
 
 
@@ -55,7 +55,7 @@ def test_colcon_install_layout(install):
         assert ros2run_path(install, exe) == prefix / "lib/imitation_ros" / exe
 
 
-def test_ros2run_executables_talk_over_dds(install, nodes, monitor):  # noqa: F811
+def test_ros2run_executables_talk_over_dds(install, nodes, monitor):
     """The installed em_learner, mentor_sim and observer_agent, run as ros2 run would (with the
     install's Python path, as `source install/setup.bash` sets it), learn a short sync run."""
     node, executor = monitor

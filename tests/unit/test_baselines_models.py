@@ -4,14 +4,13 @@ inverse model recovers actions on deterministic moves."""
 import numpy as np
 import pytest
 
-from baseline_support import explore
-
 from imitation_ros.baselines import make_agent
 from imitation_ros.baselines.model import DirichletModel
+from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.control.mentor import Mentor
+from support.baseline_support import explore
 
 ROOM = "S..\n.#F\n..G\n"
 

@@ -7,9 +7,9 @@ import sys
 import pytest
 import yaml
 
+from imitation_ros.config import RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.ros.launcher import RUN_FILE
-from imitation_ros.config import RunConfig
 
 pytestmark = pytest.mark.ros
 CLI = [sys.executable, "-m", "imitation_ros.cli.main", "launch"]

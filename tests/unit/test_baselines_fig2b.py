@@ -7,8 +7,13 @@ import pytest
 
 from imitation_ros.cli.main import main
 from imitation_ros.errors import UserError
-from imitation_ros.experiments.fig2b import (METHODS, Fig2bConfig, block_rewards,
-                                             run_experiment, run_one)
+from imitation_ros.experiments.fig2b import (
+    METHODS,
+    Fig2bConfig,
+    block_rewards,
+    run_experiment,
+    run_one,
+)
 
 SHORT = dict(phase1_steps=1000, phase2_steps=1000, imitation_steps=400, runs=2)
 

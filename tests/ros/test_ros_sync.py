@@ -5,13 +5,12 @@ from dataclasses import asdict
 
 import numpy as np
 import pytest
-from ros_support import monitor, ros_context, node_command, nodes, params_file  # noqa: F401
 
+from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.config import ProtocolConfig
 from imitation_ros.learning.evaluation import metrics_from_values
 from imitation_ros.ros.monitor import spin_until
-from imitation_ros.config import RunConfig
+from support.ros_support import node_command, params_file
 
 pytestmark = pytest.mark.ros
 T_MAX = 1000
@@ -24,14 +23,14 @@ def comparable(metrics) -> dict:
     return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in values.items()}
 
 
-def start_run(nodes, tmp_path, run: RunConfig):  # noqa: F811
+def start_run(nodes, tmp_path, run: RunConfig):
     params = params_file(tmp_path / "params.yaml", run.parameters())
     for exe in ("em_learner", "mentor_sim", "observer_agent"):
         nodes.start(exe, node_command(exe, "--params-file", str(params)))
 
 
 @pytest.mark.parametrize("model,seed", [("unfactored", 3), ("factored", 4)])
-def test_sync_run_equals_batch_protocol(nodes, monitor, tmp_path, model, seed):  # noqa: F811
+def test_sync_run_equals_batch_protocol(nodes, monitor, tmp_path, model, seed):
     node, executor = monitor
     config = ProtocolConfig(t_max=T_MAX, seed=seed)
     start_run(nodes, tmp_path, RunConfig(config, model=model, mode="sync"))

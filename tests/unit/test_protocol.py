@@ -8,8 +8,8 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.config import ProtocolConfig
+from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.seeding import component_rng
 
 CLI = [sys.executable, "-m", "imitation_ros.cli.main"]

@@ -3,17 +3,15 @@ apart, parameter files and errors, clean shutdown on SIGINT and SIGTERM."""
 
 import signal
 import subprocess
-from pathlib import Path
 
 import pytest
-from ros_support import monitor, ros_context, node_command, nodes, params_file  # noqa: F401
 
-from imitation_ros.config import ProtocolConfig
+from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.ros.monitor import RunMonitor, spin_until
-from imitation_ros.config import RunConfig
+from support import REPO
+from support.ros_support import node_command, params_file
 
 pytestmark = pytest.mark.ros
-REPO = Path(__file__).resolve().parents[1]
 
 
 def free_params(t_max=2000, rate=500.0, **changes) -> dict:
@@ -22,7 +20,7 @@ def free_params(t_max=2000, rate=500.0, **changes) -> dict:
     return {**run.parameters(), **changes}
 
 
-def test_free_mode_learns_and_stops_on_sigterm(nodes, monitor, tmp_path):  # noqa: F811
+def test_free_mode_learns_and_stops_on_sigterm(nodes, monitor, tmp_path):
     node, executor = monitor
     params = params_file(tmp_path / "params.yaml", free_params())
     for exe in ("em_learner", "mentor_sim", "observer_agent"):
@@ -39,7 +37,7 @@ def test_free_mode_learns_and_stops_on_sigterm(nodes, monitor, tmp_path):  # noq
     assert all("Traceback" not in nodes.stderr(name) for name in codes)
 
 
-def test_two_observers_side_by_side(nodes, tmp_path):  # noqa: F811
+def test_two_observers_side_by_side(nodes, tmp_path):
     """One mentor; in namespaces a and b an observer and a learner each, the learners remapped
     to the mentor's global topic."""
     import rclpy
@@ -101,7 +99,7 @@ def test_learner_rejects_a_bad_factoring_file(tmp_path):
     assert proc.returncode == 2 and "factoring_file" in proc.stderr, proc.stderr
 
 
-def test_node_sections_of_several_params_files(nodes, monitor, tmp_path):  # noqa: F811
+def test_node_sections_of_several_params_files(nodes, monitor, tmp_path):
     """The shipped config, then a file whose per-node sections override it."""
     node, executor = monitor
     override = tmp_path / "override.yaml"

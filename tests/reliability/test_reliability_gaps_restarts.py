@@ -14,14 +14,19 @@ import signal
 
 import numpy as np
 import pytest
-from reliability_support import (diagnostics_summary, fit_summary, mentor_states,  # noqa: F401
-                                 reference_learner, sync_reference_fits)
-from ros_support import node_command, nodes, ros_context  # noqa: F401
 from rclpy.node import Node
 
 from imitation_ros.learning.checkpoint import restore_checkpoint
 from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import RunMonitor, spin_until
+from support.reliability_support import (
+    diagnostics_summary,
+    fit_summary,
+    mentor_states,
+    reference_learner,
+    sync_reference_fits,
+)
+from support.ros_support import node_command
 
 pytestmark = pytest.mark.ros
 
@@ -73,7 +78,7 @@ def runs_of(steps: set[int]) -> list[list[int]]:
     return runs
 
 
-def start_relayed_run(nodes, ros_context, relay: Relay, common, observer_args=(),  # noqa: F811
+def start_relayed_run(nodes, ros_context, relay: Relay, common, observer_args=(),
                       mentor_args=()):
     """em_learner hears mentor/state only through ``relay``; the observer's stream is recorded
     here. Starts the three nodes, the mentor last; returns (monitor, executor, observed)."""
@@ -97,7 +102,7 @@ def start_relayed_run(nodes, ros_context, relay: Relay, common, observer_args=()
     return monitor, executor, observed
 
 
-def test_no_transition_across_lost_messages(nodes, ros_context):  # noqa: F811
+def test_no_transition_across_lost_messages(nodes, ros_context):
     # 201 begins a phase. (A lost last step of a phase is sent again: the next test.)
     t_max, drop = 500, {50, 51, 52, 201, 333, 420, 421}
     common = ["-p", "mode:=sync", "-p", f"refit_every:={REFIT}", "-p", f"seed:={SEED}",
@@ -123,7 +128,7 @@ def test_no_transition_across_lost_messages(nodes, ros_context):  # noqa: F811
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
 
 
-def test_a_lost_last_step_of_a_phase_is_sent_again(nodes, ros_context):  # noqa: F811
+def test_a_lost_last_step_of_a_phase_is_sent_again(nodes, ros_context):
     """Sync mode: the learner fits once it has a phase's last step; lost, the mentor sends it
     again after resend_after seconds without the next policy, and the run goes on unchanged."""
     t_max = 300
@@ -169,7 +174,7 @@ def feed_free(learner, states):
             learner.fit()
 
 
-def test_mentor_killed_and_restarted_mid_run(nodes, ros_context, tmp_path):  # noqa: F811
+def test_mentor_killed_and_restarted_mid_run(nodes, ros_context, tmp_path):
     context, executor = ros_context
     monitor = RunMonitor(context=context)
     executor.add_node(monitor)
@@ -204,7 +209,7 @@ def test_mentor_killed_and_restarted_mid_run(nodes, ros_context, tmp_path):  # n
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
-def test_learner_resumes_from_its_checkpoint(nodes, ros_context, tmp_path, sig):  # noqa: F811
+def test_learner_resumes_from_its_checkpoint(nodes, ros_context, tmp_path, sig):
     context, executor = ros_context
     monitor = RunMonitor(context=context)
     executor.add_node(monitor)

@@ -13,13 +13,19 @@ import time
 import numpy as np
 import pytest
 from std_msgs.msg import MultiArrayDimension
-from reliability_support import (MDP, diagnostics_summary, mentor_states, observer_sync_stream,
-                                 random_observer_stream, reference_learner,  # noqa: F401
-                                 sync_reference_fits)
-from ros_support import node_command, nodes, ros_context  # noqa: F401
 
 from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import RunMonitor, spin_until
+from support.reliability_support import (
+    MDP,
+    diagnostics_summary,
+    mentor_states,
+    observer_sync_stream,
+    random_observer_stream,
+    reference_learner,
+    sync_reference_fits,
+)
+from support.ros_support import node_command
 
 pytestmark = pytest.mark.ros
 
@@ -102,7 +108,7 @@ def with_bad(clean, bad):
 
 
 def test_learner_rejects_bad_stream_messages_and_learns_exactly_as_without_them(
-        nodes, ros_context, tmp_path):  # noqa: F811
+        nodes, ros_context, tmp_path):
     context, executor = ros_context
     started = time.monotonic()
     nodes.start("em_learner", node_command(
@@ -199,7 +205,7 @@ def bad_policies():
 
 
 def test_simulators_reject_bad_policies_and_step_exactly_as_without_them(
-        nodes, ros_context):  # noqa: F811
+        nodes, ros_context):
     context, executor = ros_context
     started = time.monotonic()
     params = ["-p", "mode:=sync", "-p", f"refit_every:={SIM_REFIT}", "-p", "seed:=5",

@@ -5,7 +5,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import MapError, builtin_map_path

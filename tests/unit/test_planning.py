@@ -4,8 +4,12 @@ import numpy as np
 import pytest
 
 from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
-from imitation_ros.control.planning import (deterministic_policy, evaluate_policy, q_values,
-                                            value_iteration)
+from imitation_ros.control.planning import (
+    deterministic_policy,
+    evaluate_policy,
+    q_values,
+    value_iteration,
+)
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.domain.mdp import FlagWorldMDP
 

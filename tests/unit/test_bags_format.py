@@ -17,15 +17,29 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import OccupancyGrid
 from rclpy.duration import Duration
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile,
-                       ReliabilityPolicy)
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    LivelinessPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 
-from imitation_ros.bags import (BagError, BagReader, BagWriter, dump_profiles, load_profiles,
-                                message_definition, qos_to_dict, type_hash, type_name_of)
+from imitation_ros.bags import (
+    BagError,
+    BagReader,
+    BagWriter,
+    dump_profiles,
+    load_profiles,
+    message_definition,
+    qos_to_dict,
+    type_hash,
+    type_name_of,
+)
 from imitation_ros.bags.definitions import SEPARATOR
 
 SHARE = Path(sys.prefix) / "share"
@@ -214,7 +228,8 @@ def test_round_trip_with_our_reader(bag):
                                                             max_size=20)),
                 min_size=1, max_size=60),
        st.sampled_from(["none", "zstd"]), st.integers(64, 4096))
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_any_messages_round_trip_sorted_by_log_time(tmp_path_factory, items, compression,
                                                     chunk_size):
     path = tmp_path_factory.mktemp("h") / "bag"

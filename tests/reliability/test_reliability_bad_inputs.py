@@ -12,13 +12,13 @@ import sys
 
 import pytest
 from rclpy.serialization import serialize_message
-from reliability_support import MDP, reference_learner
-from ros_support import node_command
 from std_msgs.msg import String
 
 from imitation_ros.bags import BagWriter
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.ros import contract
+from support.reliability_support import MDP, reference_learner
+from support.ros_support import node_command
 
 pytestmark = pytest.mark.ros
 TIMEOUT = 60
