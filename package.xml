@@ -22,8 +22,7 @@
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
 
-  <test_depend>ament_flake8</test_depend>
-  <test_depend>ament_pep257</test_depend>
+  <!-- lint: ruff, run by the test suite (tests/unit/test_lint.py) -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

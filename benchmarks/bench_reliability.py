@@ -18,10 +18,11 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
+
+from imitation_ros.ros.system import node_command
 
 QUICK = {"rates": [1000.0], "probe_seconds": 5.0, "seconds": 10.0, "kill_steps": 4000,
          "chunk_sizes": [64 * 1024]}
@@ -36,10 +37,6 @@ STOP_TIMEOUT = 30.0
 #: An MCAP message record is its payload plus opcode, length, channel, sequence and two times.
 MESSAGE_RECORD_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
 STREAM_TOPICS = "topics:=[mentor/state, mentor/pose]"
-
-
-def node_command(executable: str, *ros_args: str) -> list[str]:
-    return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args", *ros_args]
 
 
 class Processes:

@@ -129,6 +129,11 @@ class ProtocolConfig:
         return cls(**data)
 
 
+#: What every run sets beyond its settings: its learner evaluates against the truth the run
+#: knows (``imitation-ros launch`` and the launch file alike).
+RUN_FIXED = {"evaluate": True}
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """A ROS run: the protocol, and the settings of the nodes that run it."""
@@ -149,7 +154,7 @@ class RunConfig:
         """The ROS parameters of every node of the run (one ``/**`` block serves them all)."""
         return {**self.protocol.parameters(), "mode": self.mode, "run": self.run,
                 "rate": float(self.rate), "map_file": self.map_file, "model": self.model,
-                "evaluate": True}
+                **RUN_FIXED}
 
     def to_json(self) -> str:
         return json.dumps({"protocol": self.protocol.to_dict(), "model": self.model,

@@ -74,8 +74,8 @@ class Setting:
             return "one of " + ", ".join(self.choices)
         if self.low is not None:
             if self.high in (INT_MAX, math.inf):
-                return f">= {self.low:g}"
-            return f"in [{self.low:g}, {self.high:g}]"
+                return f">= {_number(self.low)}"
+            return f"in [{_number(self.low)}, {_number(self.high)}]"
         return ""
 
     def check(self, value):
@@ -87,6 +87,10 @@ class Setting:
                     not self.low <= value <= self.high:
                 raise ValueError(f"{self.name} must be {self.constraint()}, got {value!r}")
         return value
+
+
+def _number(value) -> str:
+    return str(value) if isinstance(value, int) else f"{value:g}"
 
 
 def _s(name, default, help, nodes, low=None, high=None, **kw) -> Setting:

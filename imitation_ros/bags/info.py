@@ -8,17 +8,6 @@ from pathlib import Path
 
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="a rosbag2 directory (or .mcap file)")
-
-
-def run(args) -> int:
-    from imitation_ros.bags import BagReader
-    reader = BagReader(args.bag)      # a bad bag is a BagError, a UserError: one line, exit 2
-    print(describe(reader))
-    return 0
-
-
 def describe(reader) -> str:
     """A bag's summary, one topic a line."""
     start = ("-" if reader.start_time is None else

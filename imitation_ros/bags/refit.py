@@ -25,35 +25,6 @@ MENTOR, OBSERVER = "mentor/state", "observer/experience"
 POLICY, DYNAMICS, DIAGNOSTICS = "learner/policy", "learner/dynamics", "learner/diagnostics"
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="a rosbag2 directory (or .mcap file)")
-    parser.add_argument("--model", choices=MODEL_CHOICES,
-                        help="model to fit (default: the recorded run's, else unfactored)")
-    parser.add_argument("--map", type=Path,
-                        help="map file (default: the recorded run's map, else FlagWorld)")
-    parser.add_argument("--seed", type=int, help="seed (default: the recorded run's, else 0)")
-    parser.add_argument("--namespace", default="",
-                        help="namespace of the streams when the bag holds several")
-    parser.add_argument("--out", type=Path, help="write the estimates to this JSON file")
-
-
-def run(args) -> int:
-    from imitation_ros.bags import BagReader
-    reader = BagReader(args.bag)      # a bad bag is a BagError, a UserError: one line, exit 2
-    config = recorded_config(reader)
-    models = (["unfactored", "factored"] if args.model == "both" else
-              [args.model or (config.model if config else "unfactored")])
-    results = {model: refit(reader, model, config, map_file=args.map, seed=args.seed,
-                            namespace=args.namespace) for model in models}
-    for model, result in results.items():
-        print(describe(model, result))
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(json.dumps({"bag": str(args.bag), "models": results}))
-        print(f"estimates written to {args.out}")
-    return 0
-
-
 def recorded_config(reader):
     """The RunConfig the launcher stored in the bag, or None (a bag of someone else's streams)."""
     from imitation_ros.bags.format import METADATA_RECORD

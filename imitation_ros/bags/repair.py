@@ -340,19 +340,3 @@ def _replace_atomically(target: Path, write) -> FileReport:
 
 
 # -- the command ----------------------------------------------------------------------------------
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="a rosbag2 directory or a bare .mcap file")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="where to write the repaired bag (default: BAG.repaired beside it);"
-                             " must not exist")
-    parser.add_argument("--in-place", action="store_true",
-                        help="replace the input (each file atomically) instead")
-
-
-def run(args: argparse.Namespace) -> int:
-    reports = repair(args.bag, args.out, in_place=args.in_place)
-    for report in reports:
-        print(report.summary())
-    where = args.bag if args.in_place else args.out or default_output(args.bag)
-    print(f"repaired bag: {where} ({sum(r.messages for r in reports)} messages)")
-    return 0

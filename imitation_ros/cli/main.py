@@ -1,8 +1,9 @@
 """The `imitation-ros` command: one console script, one subcommand per job.
 
-Each subcommand lives in its own module, which defines ``configure(parser)`` (its arguments) and
-``run(args) -> int`` (the exit code). Modules are imported only when their command runs, so the
-core commands never import rclpy.
+Each subcommand is a module of this package defining ``configure(parser)`` (its arguments) and
+``run(args) -> int`` (the exit code). Only the module of the command being run is imported, and
+its ``run`` imports the work itself: ``imitation-ros experiment fig2a --help`` needs neither rclpy
+nor what ``bag repair`` needs.
 """
 
 from __future__ import annotations
@@ -13,24 +14,38 @@ import sys
 
 from imitation_ros.errors import UserError
 
-#: (command words, module, one-line help)
+#: (command words, module in imitation_ros.cli, one-line help)
 COMMANDS = [
-    (("experiment", "fig2a"), "imitation_ros.experiments.fig2a",
+    (("experiment", "fig2a"), "fig2a",
      "the paper's Fig. 2a / 3b protocol: EM imitation learning curves"),
-    (("experiment", "fig2b"), "imitation_ros.experiments.fig2b",
-     "the paper's Fig. 2b: ParamImit against exploration and learning-from-observation baselines"),
-    (("launch",), "imitation_ros.ros.launcher",
+    (("experiment", "fig2b"), "fig2b",
+     "the paper's Fig. 2b: ParamImit against exploration and learning-from-observation "
+     "baselines"),
+    (("launch",), "launch",
      "run the ROS 2 system (mentor_sim, observer_agent, em_learner, recorder) over DDS"),
-    (("bag", "repair"), "imitation_ros.bags.repair",
+    (("bag", "repair"), "bag_repair",
      "rebuild a valid, indexed bag from what survives of a killed or truncated recording"),
-    (("bag", "info"), "imitation_ros.bags.info", "what a bag holds: topics, types, counts, QoS"),
-    (("learn",), "imitation_ros.bags.refit",
+    (("bag", "info"), "bag_info", "what a bag holds: topics, types, counts, QoS"),
+    (("learn",), "learn",
      "refit (tau, pi^m) offline from a recorded bag, as the live em_learner did"),
 ]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+class Parser(argparse.ArgumentParser):
+    """An argparse parser whose errors are one line, like every other error of the command."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _module(name: str):
+    return importlib.import_module(f"imitation_ros.cli.{name}")
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; of the commands, only the one ``argv`` names (if any) is configured."""
+    argv = sys.argv[1:] if argv is None else argv
+    parser = Parser(
         prog="imitation-ros",
         description="Imitation learning with graphical models (Verma & Rao 2007) for ROS 2.")
     groups: dict[tuple[str, ...], argparse._SubParsersAction] = {
@@ -44,15 +59,16 @@ def build_parser() -> argparse.ArgumentParser:
                     dest="_".join(prefix), metavar="NAME", required=True)
         sub = groups[words[:-1]].add_parser(words[-1], help=help_text, description=help_text)
         sub.set_defaults(_module=module)
-        importlib.import_module(module).configure(sub)
+        if tuple(argv[:len(words)]) == words:
+            _module(module).configure(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(argv).parse_args(argv)
     try:
-        return int(importlib.import_module(args._module).run(args) or 0)
+        return int(_module(args._module).run(args) or 0)
     except UserError as exc:
         print(f"imitation-ros: error: {exc}", file=sys.stderr)
         return 2

@@ -6,23 +6,15 @@ far. Every run is seeded and independent; runs are spread over the machine's cor
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 
 from tqdm import tqdm
 
-from imitation_ros.config import MODELS, EMSettings, ProtocolConfig
-from imitation_ros.control.exploration import EpsilonSchedule
+from imitation_ros.config import MODELS, EMSettings, ProtocolConfig, epsilon_schedule
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.gridmap import load_map
-from imitation_ros.errors import UserError
-from imitation_ros.experiments.arguments import (
-    add_batch_arguments,
-    add_world_arguments,
-    positive_int,
-)
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.experiments.summary import mean_interval
 from imitation_ros.learning.em import ImitationEM
@@ -40,45 +32,24 @@ CURVES = ("pi_error", "pi_error_visited", "tau_error", "tau_error_visited", "rew
           "fit_seconds", "em_iterations")
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", type=positive_int, default=50, help="independent runs (50)")
-    parser.add_argument("--t-max", type=int, default=5000, help="last T (5000)")
-    parser.add_argument("--step", type=int, default=200, help="steps per phase (200)")
-    parser.add_argument("--model", choices=(*MODELS, "both"), default="both")
-    add_world_arguments(parser)
-    add_batch_arguments(parser, "fig2a")
-    parser.add_argument("--epsilon-start", type=float, default=EpsilonSchedule.start)
-    parser.add_argument("--epsilon-end", type=float, default=EpsilonSchedule.end)
-    parser.add_argument("--epsilon-half-life", type=float, default=EpsilonSchedule.half_life,
-                        help="observer steps over which epsilon halves")
-    parser.add_argument("--n-iter", type=int, default=EMSettings.n_iter, help="max EM iterations")
-    parser.add_argument("--tol", type=float, default=EMSettings.tol,
-                        help="EM tolerance on the objective per observed transition")
-
-
-
 def config_from_args(args) -> ProtocolConfig:
+    """The protocol of the command line's settings (see :mod:`imitation_ros.cli.fig2a`)."""
     kwargs = {}
-    if args.map is not None:
-        kwargs["map_text"] = load_map(args.map).text
-    try:
-        epsilon = EpsilonSchedule(args.epsilon_start, args.epsilon_end, args.epsilon_half_life)
-        em = EMSettings(n_iter=args.n_iter, tol=args.tol)
-        # validates the EM settings before any worker starts
-        ImitationEM(1, 1, n_iter=em.n_iter, tol=em.tol)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
-    return ProtocolConfig(slip=args.slip, t_max=args.t_max, step=args.step, seed=args.seed,
-                          epsilon=epsilon, em=em, **kwargs)
+    if args.map_file is not None:
+        kwargs["map_text"] = load_map(args.map_file).text
+    em = EMSettings(n_iter=args.em_n_iter, tol=args.em_tol)
+    return ProtocolConfig(slip=args.slip, t_max=args.t_max, step=args.refit_every,
+                          seed=args.seed, epsilon=epsilon_schedule(args), em=em, **kwargs)
 
 
-def run(args) -> int:
+def main(args) -> int:
+    """Run every run of every model, write results.json and fig2a.png, print the summary."""
     config = config_from_args(args)
     models = MODELS if args.model == "both" else (args.model,)
     started = time.perf_counter()
     results = run_experiment(config, models, args.runs, workers=args.workers)
     results["wall_seconds"] = time.perf_counter() - started
-    results["config"]["map_name"] = args.map.stem if args.map else "FlagWorld"
+    results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     from imitation_ros.experiments.plots import plot_fig2a

@@ -24,7 +24,6 @@ Runs give the mean and a 95% Student-t interval.
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
 import time
@@ -42,11 +41,6 @@ from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, load_map, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
-from imitation_ros.experiments.arguments import (
-    add_batch_arguments,
-    add_world_arguments,
-    positive_int,
-)
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.experiments.summary import mean_interval
 from imitation_ros.seeding import component_rng
@@ -245,35 +239,18 @@ def run_experiment(config: Fig2bConfig, workers: int = 1, progress: bool = True)
 
 
 # -- command line ---------------------------------------------------------------------------
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--runs", type=positive_int, default=10, help="runs per method (10)")
-    parser.add_argument("--methods", type=_method_list, default=METHODS,
-                        help=f"comma-separated method ids (default: all: {','.join(METHODS)})")
-    add_world_arguments(parser)
-    add_batch_arguments(parser, "fig2b")
-
-
-
-def _method_list(text: str) -> tuple[str, ...]:
-    methods = tuple(m.strip() for m in text.split(",") if m.strip())
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown or not methods:
-        raise argparse.ArgumentTypeError(
-            f"unknown method {', '.join(unknown) or '(none given)'}; choose from "
-            f"{','.join(METHODS)}")
-    return methods
-
-
 def config_from_args(args) -> Fig2bConfig:
-    kwargs = {"map_text": load_map(args.map).text} if args.map is not None else {}
+    """The experiment of the command line's settings (see :mod:`imitation_ros.cli.fig2b`)."""
+    kwargs = {"map_text": load_map(args.map_file).text} if args.map_file is not None else {}
     return Fig2bConfig(slip=args.slip, seed=args.seed, runs=args.runs, methods=args.methods,
                        **kwargs)
 
 
-def run(args) -> int:
+def main(args) -> int:
+    """Run every method, write results.json and fig2b.png, print the summary table."""
     config = config_from_args(args)
     results = run_experiment(config, workers=args.workers)
-    results["config"]["map_name"] = args.map.stem if args.map else "FlagWorld"
+    results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     plot_fig2b(results, args.out / "fig2b.png")

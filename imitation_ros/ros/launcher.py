@@ -12,11 +12,9 @@ is passed on. rclpy is imported only when the command runs.
 
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import subprocess
-import sys
 import tempfile
 import time
 from datetime import datetime
@@ -25,42 +23,21 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
-from imitation_ros.config import MODELS, ProtocolConfig, RunConfig
+from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.errors import UserError
+from imitation_ros.ros import system
 
-#: Start order; stopped in the reverse order (the recorder last).
-NODES = ("recorder", "em_learner", "mentor_sim", "observer_agent")
 STOP_TIMEOUT = 20.0
 CURVE_FILE = "learning_curve.png"
 #: The run's settings, beside the bag.
 RUN_FILE = "run.json"
 
 
-def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--mode", choices=("sync", "free"), default="sync",
-                        help="sync: lockstep per phase, equals `experiment fig2a` exactly; "
-                             "free: mentor and observer step at --rate Hz (default sync)")
-    parser.add_argument("--t-max", type=int, default=ProtocolConfig.t_max,
-                        help="steps to run (5000)")
-    parser.add_argument("--step", type=int, default=ProtocolConfig.step,
-                        help="the learner refits every STEP mentor steps (200)")
-    parser.add_argument("--model", choices=MODELS, default="unfactored")
-    parser.add_argument("--map", type=Path, help="map file (default: the shipped FlagWorld)")
-    parser.add_argument("--slip", type=float, default=ProtocolConfig.slip)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--rate", type=float, default=500.0,
-                        help="steps per second in free mode (500)")
-    parser.add_argument("--bag", type=Path,
-                        help="bag directory to create (default bags/<run name>)")
-    parser.add_argument("--no-bag", action="store_true", help="run without the recorder")
-    parser.add_argument("--timeout", type=float,
-                        help="give up after this many seconds (default: generous for the run)")
-
-
-def run(args) -> int:
+def launch(args) -> int:
+    """Run the system with the settings of ``imitation-ros launch``'s flags."""
     config = _protocol_config(args)
-    map_file = str(args.map.resolve()) if args.map else ""
+    map_file = str(args.map_file.resolve()) if args.map_file else ""
     run_config = RunConfig(config, model=args.model, mode=args.mode, rate=args.rate,
                            map_file=map_file)
     name = f"{args.mode}_{args.model}_seed{args.seed}_{datetime.now():%Y%m%d-%H%M%S}"
@@ -90,31 +67,24 @@ def run(args) -> int:
 
 
 def _protocol_config(args) -> ProtocolConfig:
-    kwargs = {"map_text": load_map(args.map).text} if args.map else {}
-    if args.rate <= 0:
-        raise UserError(f"--rate must be > 0, got {args.rate}")
-    return ProtocolConfig(t_max=args.t_max, step=args.step, seed=args.seed, slip=args.slip,
-                          **kwargs)
+    kwargs = {"map_text": load_map(args.map_file).text} if args.map_file else {}
+    return ProtocolConfig(t_max=args.t_max, step=args.refit_every, seed=args.seed,
+                          slip=args.slip, **kwargs)
 
 
 def node_parameters(run_config: RunConfig, bag: Path | None) -> dict:
-    """The parameter file of the run: shared settings for all nodes, then per-node ones."""
-    listeners = 1 if bag is None else 2    # + the recorder
-    recorder = {} if bag is None else {
-        "/recorder": {"ros__parameters": {"bag": str(bag), "run_config": run_config.to_json()}}}
-    return {
-        "/**": {"ros__parameters": run_config.parameters()},
-        "/mentor_sim": {"ros__parameters": {"min_subscribers": listeners}},
-        "/observer_agent": {"ros__parameters": {"min_subscribers": listeners}},
-        # the learner waits for this process's monitor (and the recorder)
-        "/em_learner": {"ros__parameters": {"min_subscribers": listeners}},
-        **recorder,
-    }
-
-
-def _command(executable: str, params_path: Path) -> list[str]:
-    return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args",
-            "--params-file", str(params_path)]
+    """The parameter file of the run: shared settings for all nodes, then per-node ones
+    (:func:`imitation_ros.ros.system.node_parameters`; this process runs a monitor)."""
+    recording = bag is not None
+    blocks = {"/**": {"ros__parameters": run_config.parameters()}}
+    for node in system.NODES:
+        if node == "recorder" and not recording:
+            continue
+        params = system.node_parameters(node, recorder=recording, monitor=True)
+        if node == "recorder":
+            params.update(bag=str(bag), run_config=run_config.to_json())
+        blocks[f"/{node}"] = {"ros__parameters": params}
+    return blocks
 
 
 def run_nodes(run_config: RunConfig, params_path: Path, bag: Path | None, logs: Path,
@@ -134,11 +104,12 @@ def run_nodes(run_config: RunConfig, params_path: Path, bag: Path | None, logs: 
     procs: dict[str, subprocess.Popen] = {}
     clock = {"launched": time.perf_counter()}
     try:
-        for name in NODES:
+        for name in system.NODES:
             if name == "recorder" and bag is None:
                 continue
             with open(logs / f"{name}.log", "w") as log:
-                procs[name] = subprocess.Popen(_command(name, params_path), env=env,
+                procs[name] = subprocess.Popen(system.node_command(name, "--params-file",
+                                                                   str(params_path)), env=env,
                                                stdin=subprocess.DEVNULL, stdout=log, stderr=log)
         t_max = run_config.protocol.t_max
         alive = lambda: all(p.poll() is None for p in procs.values())  # noqa: E731
@@ -176,7 +147,7 @@ def run_nodes(run_config: RunConfig, params_path: Path, bag: Path | None, logs: 
 def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
     """SIGINT in reverse start order, each group waited for before the next."""
     codes = {}
-    for group in (("mentor_sim", "observer_agent"), ("em_learner",), ("recorder",)):
+    for group in system.STOP_GROUPS:
         group = [name for name in group if name in procs]
         for name in group:
             if procs[name].poll() is None:

@@ -9,6 +9,7 @@ anything else is a real failure (traceback, exit 1).
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import threading
@@ -61,13 +62,16 @@ def declare(node: Node, kind: str) -> SimpleNamespace:
             raise UserError(f"parameter {setting.name!r}: expected "
                             f"{setting.type.__name__}: {exc}") from None
         except (InvalidParameterValueException, ParameterException) as exc:
-            raise UserError(f"parameter {setting.name!r} must be {setting.constraint()} "
-                            f"({exc.args[0] if exc.args else exc})") from None
+            # rclpy's reason ends in "value: <the value given>"
+            given = re.search(r"value: (.*?)\)?$", str(exc.args[0] if exc.args else exc))
+            raise UserError(f"parameter {setting.name!r} must be {setting.constraint()}"
+                            f"{', got ' + given.group(1) if given else ''}") from None
         value = node.get_parameter(setting.name).value
         try:
             values[setting.name] = setting.check(value)
-        except ValueError as exc:
-            raise UserError(f"parameter {exc}") from None
+        except ValueError:
+            raise UserError(f"parameter {setting.name!r} must be {setting.constraint()}, "
+                            f"got {value!r}") from None
     return SimpleNamespace(**values)
 
 

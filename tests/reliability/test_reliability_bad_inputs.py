@@ -149,7 +149,7 @@ SETTINGS = [
     ("em_learner", ["refit_every:=-5"], ["refit_every", ">= 1"]),
     ("em_learner", ["refit_every:=often"], ["refit_every", "expected int"]),
     ("em_learner", ["model:=deep"], ["model", "deep"]),
-    ("em_learner", ["em_n_iter:=0"], ["em_n_iter", ">= 1"]),
+    ("em_learner", ["em_n_iter:=0"], ["em_n_iter", "in [1, 1000000]", "got 0"]),
     ("em_learner", ["n_states:=-3"], ["n_states", ">= 0"]),
     ("em_learner", ["tau_prior:=-1.0"], ["tau_prior"]),
     ("em_learner", ["em_init:=zeros"], ["init", "zeros"]),
@@ -160,16 +160,16 @@ SETTINGS = [
     ("mentor_sim", ["gamma:=1.5"], ["gamma"]),
     ("mentor_sim", ["refit_every:=0"], ["refit_every", ">= 1"]),
     ("mentor_sim", ["t_max:=-1"], ["t_max", ">= 0"]),
-    ("mentor_sim", ["mode:=free", "rate:=0.0"], ["rate", "> 0"]),
+    ("mentor_sim", ["mode:=free", "rate:=0.0"], ["rate", "in [0.01, 1e+06]"]),
     ("mentor_sim", ["seed:=lucky"], ["seed", "expected int"]),
     ("mentor_sim", ["map_file:=/nonexistent/world.map"], ["/nonexistent/world.map"]),
     ("mentor_sim", ["map_file:={bad_map}"], ["no_goal.map"]),
     ("observer_agent", ["epsilon_start:=2.0"], ["epsilon"]),
-    ("observer_agent", ["min_subscribers:=-1"], ["min_subscribers", ">= 0"]),
+    ("observer_agent", ["min_subscribers:=-1"], ["min_subscribers", "in [0, 1000]"]),
     ("observer_agent", ["rate:=fast"], ["rate", "expected float"]),
     ("recorder", ["chunk_size:=0"], ["chunk_size"]),
     ("recorder", ["compression:=lz9"], ["compression", "lz9"]),
-    ("replayer", ["bag:={bad_map}", "rate:=-1.0"], ["rate", ">= 0"]),
+    ("replayer", ["bag:={bad_map}", "rate:=-1.0"], ["rate", "in [0, 1e+06]"]),
 ]
 
 

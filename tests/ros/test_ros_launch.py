@@ -40,7 +40,7 @@ def test_launch_sync_leaves_bag_config_and_figure(tmp_path):
 @pytest.mark.parametrize("args,message", [
     (["--map", "/nonexistent.map"], "cannot read the map file"),
     (["--t-max", "300"], "must be a multiple of step"),
-    (["--mode", "free", "--rate", "0"], "--rate must be > 0"),
+    (["--mode", "free", "--rate", "0"], "--rate: rate must be in [0.01, 1e+06], got 0.0"),
 ])
 def test_launch_bad_arguments(tmp_path, args, message):
     proc = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60,

@@ -6,11 +6,12 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import yaml
+
+from imitation_ros.ros.system import node_command  # noqa: F401  (the tests' way to start a node)
 
 STOP_TIMEOUT = 15.0
 
@@ -18,11 +19,6 @@ STOP_TIMEOUT = 15.0
 def params_file(path: Path, params: dict, node: str = "/**") -> Path:
     path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}))
     return path
-
-
-def node_command(executable: str, *ros_args: str) -> list[str]:
-    """The command running one of our nodes from this venv, with ``--ros-args ros_args``."""
-    return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args", *ros_args]
 
 
 class NodeProcesses:

@@ -1,0 +1,102 @@
+"""The settings table is the one home of every setting: the shipped YAML, the core's dataclasses,
+the command-line flags and (in tests/ros/test_settings_declared.py and test_launch_file.py) the
+nodes' declared parameters and the launch file agree with it, value by value."""
+
+import argparse
+import math
+
+import pytest
+import yaml
+
+from imitation_ros import settings
+from imitation_ros.cli.main import build_parser
+from imitation_ros.config import EMSettings, ProtocolConfig, RunConfig
+from imitation_ros.control.exploration import EpsilonSchedule
+from imitation_ros.ros import system
+from support import REPO
+
+
+def test_shipped_yaml_is_the_generated_one():
+    assert (REPO / "config/imitation.yaml").read_text() == settings.params_yaml()
+
+
+def test_shipped_yaml_values_equal_the_table():
+    config = yaml.safe_load((REPO / "config/imitation.yaml").read_text())
+    shared = config.pop("/**")["ros__parameters"]
+    assert shared == {s.name: s.ros_default for s in settings.SETTINGS if s.shared}
+    for node in settings.SYSTEM_NODES:
+        declared = {s.name: s.ros_default for s in settings.for_node(node)}
+        block = config.pop(node, {}).get("ros__parameters", {})
+        assert {**block, **{k: v for k, v in shared.items() if k in declared}} == declared, node
+    assert not config, f"blocks for nodes the table does not know: {list(config)}"
+
+
+def test_dataclass_defaults_are_the_table_defaults():
+    protocol, em, epsilon, run = ProtocolConfig(), EMSettings(), EpsilonSchedule(), RunConfig(
+        ProtocolConfig())
+    assert protocol.parameters() == {name: settings.default(name) for name in
+                                     ("seed", "refit_every", "t_max", "slip", "gamma",
+                                      "value_tol", "epsilon_start", "epsilon_end",
+                                      "epsilon_half_life", "em_n_iter", "em_tol", "tau_prior",
+                                      "pi_prior", "em_init")}
+    assert (em.n_iter, em.tol, em.init) == (settings.default("em_n_iter"),
+                                            settings.default("em_tol"),
+                                            settings.default("em_init"))
+    assert epsilon.half_life == settings.default("epsilon_half_life")
+    assert (run.model, run.mode, run.rate, run.map_file) == (
+        settings.default("model"), settings.default("mode"), settings.default("rate"),
+        settings.default("map_file"))
+
+
+def _defaults(argv: list[str]) -> dict:
+    """The parsed defaults of one command (only its own flags)."""
+    parser = build_parser(argv)
+    sub = parser
+    for word in argv:
+        sub = next(a for a in sub._actions if isinstance(a, argparse._SubParsersAction)
+                   ).choices[word]
+    return {a.dest: a.default for a in sub._actions if a.option_strings and a.dest != "help"}
+
+
+def test_launch_flags_default_to_the_table():
+    defaults = _defaults(["launch"])
+    for name in system.LAUNCH_ARGUMENTS:
+        expected = None if name == "map_file" else settings.default(name, "mentor_sim")
+        assert defaults[name] == expected, name
+
+
+def test_experiment_flags_default_to_the_table():
+    defaults = _defaults(["experiment", "fig2a"])
+    for name in ("t_max", "refit_every", "slip", "seed", "epsilon_start", "epsilon_end",
+                 "epsilon_half_life", "em_n_iter", "em_tol"):
+        assert defaults[name] == settings.default(name), name
+    assert _defaults(["experiment", "fig2b"])["slip"] == settings.default("slip")
+
+
+@pytest.mark.parametrize("setting", [s for s in settings.SETTINGS if s.low is not None],
+                         ids=lambda s: f"{s.nodes[0]}.{s.name}")
+def test_numeric_settings_check_their_range(setting):
+    assert setting.check(setting.default) == setting.default
+    assert setting.check(setting.low) == setting.low
+    below = setting.low - (1 if setting.type is int else max(abs(setting.low) * 1e-3, 1e-3))
+    with pytest.raises(ValueError, match=setting.name):
+        setting.check(below)
+    if setting.type is float:
+        with pytest.raises(ValueError):
+            setting.check(math.nan)
+
+
+def test_flags_reject_out_of_range_values_in_one_line(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        build_parser(["launch", "--rate", "0"]).parse_args(["launch", "--rate", "0"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "rate must be in [0.01, 1e+06], got 0.0" in err
+
+
+def test_every_setting_says_what_it_is_for():
+    for setting in settings.SETTINGS:
+        assert setting.help and setting.nodes and all(n in settings.NODES for n in setting.nodes)
+        assert not (setting.choices and setting.low is not None), setting.name
+        if setting.choices:
+            assert setting.default in setting.choices, setting.name
