@@ -35,22 +35,12 @@ def _default(name: str):
     return field(default=settings.default(name))
 
 
-def _check(value, name: str):
-    try:
-        return settings.get(name).check(value)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
-
-
 def _from_parameters(cls, prefix: str, params):
     """A ``cls`` whose fields are the PROTOCOL_PARAMETERS ``prefix.field`` taken from ``params``
     (any object with the settings as attributes, such as a node's declared parameters)."""
     fields = {path.split(".", 1)[1]: getattr(params, name)
               for path, name in PROTOCOL_PARAMETERS.items() if path.startswith(prefix + ".")}
-    try:
-        return cls(**fields)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
+    return cls(**fields)
 
 
 def epsilon_schedule(params) -> EpsilonSchedule:
@@ -75,7 +65,7 @@ class EMSettings:
 
     def __post_init__(self):
         for name, value in asdict(self).items():
-            _check(value, PROTOCOL_PARAMETERS[f"em.{name}"])
+            settings.get(PROTOCOL_PARAMETERS[f"em.{name}"]).check(value)
 
 
 @dataclass(frozen=True)
@@ -95,7 +85,7 @@ class ProtocolConfig:
 
     def __post_init__(self):
         for path in ("slip", "gamma", "t_max", "step", "seed", "value_tol"):
-            _check(getattr(self, path), PROTOCOL_PARAMETERS[path])
+            settings.get(PROTOCOL_PARAMETERS[path]).check(getattr(self, path))
         if self.t_max % self.step:
             raise UserError(f"t_max ({self.t_max}) must be a multiple of step ({self.step})")
 
@@ -121,10 +111,7 @@ class ProtocolConfig:
     @classmethod
     def from_dict(cls, data: dict) -> "ProtocolConfig":
         data = dict(data)
-        try:
-            data["epsilon"] = EpsilonSchedule(**data.get("epsilon", {}))
-        except ValueError as exc:
-            raise UserError(str(exc)) from None
+        data["epsilon"] = EpsilonSchedule(**data.get("epsilon", {}))
         data["em"] = EMSettings(**data.get("em", {}))
         return cls(**data)
 
@@ -148,7 +135,7 @@ class RunConfig:
 
     def __post_init__(self):
         for name in ("model", "mode", "run", "rate"):
-            _check(getattr(self, name), name)
+            settings.get(name).check(getattr(self, name))
 
     def parameters(self) -> dict:
         """The ROS parameters of every node of the run (one ``/**`` block serves them all)."""

@@ -11,8 +11,8 @@ Everything else is generated from this table, so it cannot drift:
 - ``config/imitation.yaml`` and the parameters page of the docs (:func:`params_yaml`,
   :func:`markdown_table`), whose committed copies a test compares with these.
 
-The table imports nothing of the package but the topic contract's names: it is the bottom
-layer.
+The table imports nothing of the package but its error type and the topic contract's names:
+it is the bottom layer.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import json
 import math
 from dataclasses import dataclass
 
+from imitation_ros.errors import UserError
 from imitation_ros.messages import TOPIC_NAMES
 
 #: The nodes of a run, in start order (the launcher stops them in reverse).
@@ -36,6 +37,11 @@ INT_MAX = 2 ** 63 - 1
 MODES = ("sync", "free")
 MODELS = ("unfactored", "factored")
 
+
+
+class SettingError(UserError, ValueError):
+    """A value a setting does not allow (a user error: commands and nodes print it in one
+    line)."""
 
 
 @dataclass(frozen=True)
@@ -79,13 +85,11 @@ class Setting:
         return ""
 
     def check(self, value):
-        """``value`` if it is allowed, else a ValueError that says what is."""
-        if self.choices and value not in self.choices:
-            raise ValueError(f"{self.name} must be {self.constraint()}, got {value!r}")
-        if self.low is not None:
-            if isinstance(value, float) and not math.isfinite(value) or \
-                    not self.low <= value <= self.high:
-                raise ValueError(f"{self.name} must be {self.constraint()}, got {value!r}")
+        """``value`` if it is allowed, else a :class:`SettingError` that says what is."""
+        if self.choices and value not in self.choices or self.low is not None and (
+                isinstance(value, float) and not math.isfinite(value) or
+                not self.low <= value <= self.high):
+            raise SettingError(f"{self.name} must be {self.constraint()}, got {value!r}")
         return value
 
 

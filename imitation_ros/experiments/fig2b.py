@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from imitation_ros import settings
 from imitation_ros.baselines import make_agent
 from imitation_ros.config import ProtocolConfig
 from imitation_ros.control.mentor import Mentor
@@ -70,9 +71,9 @@ METRIC = {
 @dataclass(frozen=True)
 class Fig2bConfig:
     map_text: str = field(default_factory=lambda: flagworld().text)
-    slip: float = 0.1
-    gamma: float = 0.99
-    seed: int = 0
+    slip: float = settings.default("slip")
+    gamma: float = settings.default("gamma")
+    seed: int = settings.default("seed")
     runs: int = 10
     phase1_steps: int = 20_000
     phase2_steps: int = 20_000
@@ -85,10 +86,10 @@ class Fig2bConfig:
         if unknown or not self.methods:
             raise UserError(f"unknown method {', '.join(unknown) or '(none given)'}; "
                             f"expected some of {', '.join(METHODS)}")
-        if not 0 <= self.slip <= 1:
-            raise UserError(f"slip must be in [0, 1], got {self.slip}")
-        if self.seed < 0 or self.runs < 1:
-            raise UserError(f"need seed >= 0 and runs >= 1 (got {self.seed}, {self.runs})")
+        for name in ("slip", "gamma", "seed"):
+            settings.get(name).check(getattr(self, name))
+        if self.runs < 1:
+            raise UserError(f"need runs >= 1, got {self.runs}")
         for name in ("phase1_steps", "phase2_steps", "imitation_steps"):
             if getattr(self, name) < self.block or getattr(self, name) % self.block:
                 raise UserError(f"{name} must be a positive multiple of block ({self.block})")
