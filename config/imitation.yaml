@@ -1,8 +1,9 @@
 # Parameters of the imitation_ros nodes, generated from imitation_ros/settings.py
 # (ros2 run imitation_ros NODE --ros-args --params-file config/imitation.yaml).
-# `/**` applies to every node in any namespace; the node blocks add their own.
+# `/**` matches every node in any namespace; `-p name:=value` overrides it.
 /**:
   ros__parameters:
+    # every node of a run
     mode: "sync"
     seed: 0
     run: 0
@@ -14,9 +15,7 @@
     epsilon_start: 1.0
     epsilon_end: 0.05
     epsilon_half_life: 1000.0
-
-recorder:
-  ros__parameters:
+    # recorder
     topics: ["map", "mentor/state", "mentor/pose", "observer/experience", "observer/pose", "learner/policy", "learner/dynamics", "learner/diagnostics", "mentor/diagnostics", "observer/diagnostics"]
     bag: ""
     chunk_size: 786432
@@ -25,9 +24,7 @@ recorder:
     depth: 10000
     discovery_period: 0.5
     drain_timeout: 2.0
-
-em_learner:
-  ros__parameters:
+    # em_learner
     min_subscribers: 1
     model: "unfactored"
     n_states: 0
@@ -42,19 +39,8 @@ em_learner:
     evaluate: false
     checkpoint_path: ""
     checkpoint_every: 1
-
-mentor_sim:
-  ros__parameters:
+    # mentor_sim
     t_max: 5000
     rate: 500.0
-    min_subscribers: 1
-    wait_for_learner: true
-    resend_after: 5.0
-
-observer_agent:
-  ros__parameters:
-    t_max: 5000
-    rate: 500.0
-    min_subscribers: 1
     wait_for_learner: true
     resend_after: 5.0

@@ -266,17 +266,24 @@ def add_flag(parser: argparse.ArgumentParser, name: str, node: str = "em_learner
 
 # -- the parameter file and the docs ------------------------------------------------------------
 def params_yaml() -> str:
-    """config/imitation.yaml: the shared settings under ``/**``, then a block per node of a run
-    with the defaults of the settings only it reads."""
+    """config/imitation.yaml: the defaults of every node of a run, all under ``/**``.
+
+    One wildcard block matches a node in any namespace and under any name, and ``-p`` (a
+    wildcard too, applied after parameter files) overrides it. The system's nodes share no
+    parameter name with two meanings, so one block serves them all (the replayer, whose
+    ``rate``, ``depth`` and ``min_subscribers`` mean other things, is not part of a run)."""
     lines = ["# Parameters of the imitation_ros nodes, generated from imitation_ros/settings.py",
              "# (ros2 run imitation_ros NODE --ros-args --params-file config/imitation.yaml).",
-             "# `/**` applies to every node in any namespace; the node blocks add their own.",
+             "# `/**` matches every node in any namespace; `-p name:=value` overrides it.",
              "/**:", "  ros__parameters:"]
-    lines += [_yaml_line(s) for s in SETTINGS if s.shared]
-    for node in SYSTEM_NODES:
-        own = [s for s in for_node(node) if not s.shared]
-        if own:
-            lines += ["", f"{node}:", "  ros__parameters:"] + [_yaml_line(s) for s in own]
+    written: set[str] = set()
+    for node in ("run", *SYSTEM_NODES):
+        block = [s for s in SETTINGS if s.name not in written and
+                 (s.shared if node == "run" else node in s.nodes)]
+        if block:
+            lines.append(f"    # {'every node of a run' if node == 'run' else node}")
+            lines += [_yaml_line(s) for s in block]
+            written.update(s.name for s in block)
     return "\n".join(lines) + "\n"
 
 

@@ -21,14 +21,14 @@ def test_shipped_yaml_is_the_generated_one():
 
 
 def test_shipped_yaml_values_equal_the_table():
+    """One wildcard block holds every default of every node of a run, each with one meaning."""
     config = yaml.safe_load((REPO / "config/imitation.yaml").read_text())
-    shared = config.pop("/**")["ros__parameters"]
-    assert shared == {s.name: s.ros_default for s in settings.SETTINGS if s.shared}
+    assert list(config) == ["/**"]
+    values = config["/**"]["ros__parameters"]
     for node in settings.SYSTEM_NODES:
-        declared = {s.name: s.ros_default for s in settings.for_node(node)}
-        block = config.pop(node, {}).get("ros__parameters", {})
-        assert {**block, **{k: v for k, v in shared.items() if k in declared}} == declared, node
-    assert not config, f"blocks for nodes the table does not know: {list(config)}"
+        for setting in settings.for_node(node):
+            assert values[setting.name] == setting.ros_default, (node, setting.name)
+    assert set(values) == {s.name for n in settings.SYSTEM_NODES for s in settings.for_node(n)}
 
 
 def test_dataclass_defaults_are_the_table_defaults():
