@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy import integrate, stats
 
@@ -32,13 +32,31 @@ def predictive(mu0, lam, alpha, beta):
     return stats.t(2 * alpha, loc=mu0, scale=np.sqrt(beta * (lam + 1) / (lam * alpha)))
 
 
+def upper_partial_moment(df, c):
+    """E[(T - c)^+] for T ~ Student t(df), by quadrature over [c, inf) cut at the peak 0 and at
+    +-1, +-2, +-4, ... out past |c|.
+
+    A single quadrature over [c, inf) samples too coarsely to see the bulk (width 1 at 0) when
+    c is far from it, and returns about 0. Cut like this, no finite piece is longer than its
+    distance from the peak plus one, so every piece is resolved whatever c is.
+    """
+    reach = 2.0 ** np.arange(np.ceil(np.log2(abs(c) + 1)) + 1)
+    edges = [c, *sorted(x for x in np.concatenate([-reach, [0.0], reach]) if x > c)]
+
+    def integrand(z):
+        return (z - c) * stats.t.pdf(z, df)
+    return sum(integrate.quad(integrand, lo, hi)[0]
+               for lo, hi in zip(edges, [*edges[1:], np.inf]))
+
+
 @settings(max_examples=15, deadline=None)
 @given(loc=st.floats(-5, 5, **finite), scale=st.floats(0.05, 5, **finite),
        df=st.floats(2.2, 40, **finite), threshold=st.floats(-8, 8, **finite))
+@example(loc=2.875, scale=0.0508, df=15.0, threshold=-2.0)   # a narrow peak far from c
 def test_expected_gains_match_quadrature(loc, scale, df, threshold):
-    dist = stats.t(df, loc=loc, scale=scale)
-    excess = integrate.quad(lambda x: (x - threshold) * dist.pdf(x), threshold, np.inf)[0]
-    shortfall = integrate.quad(lambda x: (threshold - x) * dist.pdf(x), -np.inf, threshold)[0]
+    # in the standardized variable; the shortfall below c is the excess over -c (t is symmetric)
+    c = (threshold - loc) / scale
+    excess, shortfall = scale * upper_partial_moment(df, c), scale * upper_partial_moment(df, -c)
     assert expected_excess(loc, scale, df, threshold) == pytest.approx(excess, abs=1e-6, rel=1e-5)
     assert expected_shortfall(loc, scale, df, threshold) == pytest.approx(shortfall, abs=1e-6,
                                                                           rel=1e-5)
