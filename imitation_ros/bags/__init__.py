@@ -1,16 +1,26 @@
-"""rosbag2-compatible bags (MCAP storage) without a running ROS context.
+"""rosbag2-compatible bags (MCAP storage) without ROS.
 
 :class:`BagWriter` writes a rosbag2 directory the way rosbag2's MCAP storage does;
-:class:`BagReader` reads one back (raw CDR bytes in log-time order).
+:class:`BagReader` reads one back (raw CDR bytes in log-time order, or decoded from the bag's
+own schemas). The format itself is :mod:`imitation_ros.bags.format`. Nothing here imports rclpy
+or a message package; the installed interface files (:mod:`imitation_ros.bags.definitions`,
+which the writer reads when a topic is added) are imported only when one of their names is used.
 """
 
-from imitation_ros.bags.definitions import (DefinitionNotFound, full_type_name, message_class, message_definition,
-                          type_hash, type_name_of)
-from imitation_ros.bags.qos import dump_profiles, load_profiles, qos_from_dict, qos_to_dict
+from imitation_ros.bags.format import DEFAULT_CHUNK_SIZE, METADATA_VERSION
 from imitation_ros.bags.reader import BagError, BagMessage, BagReader, TopicInfo
-from imitation_ros.bags.writer import DEFAULT_CHUNK_SIZE, METADATA_VERSION, BagWriter
+from imitation_ros.bags.writer import BagWriter
+
+_DEFINITIONS = ("DefinitionNotFound", "full_type_name", "message_class", "message_definition",
+                "type_hash", "type_name_of")
+
+
+def __getattr__(name: str):
+    if name in _DEFINITIONS:
+        from imitation_ros.bags import definitions
+        return getattr(definitions, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["BagError", "BagMessage", "BagReader", "BagWriter", "DEFAULT_CHUNK_SIZE",
-           "DefinitionNotFound", "METADATA_VERSION", "TopicInfo", "dump_profiles",
-           "full_type_name", "load_profiles", "message_class", "message_definition",
-           "qos_from_dict", "qos_to_dict", "type_hash", "type_name_of"]
+           "METADATA_VERSION", "TopicInfo", *_DEFINITIONS]

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 from datetime import datetime, timezone
-from pathlib import Path
 
+from imitation_ros.bags.format import ROSBAG2_RECORD
 
 
 def describe(reader) -> str:
@@ -23,14 +22,16 @@ def describe(reader) -> str:
         offers = {_offer(profile) for profile in topic.offered_qos_profiles} or {"-"}
         lines.append(f"  {name:<{width}}  {topic.msgtype}  {topic.message_count} msgs  "
                      f"[{'; '.join(sorted(offers))}]")
-    records = sorted(name for name in reader.metadata if name != "rosbag2")
+    records = sorted(name for name in reader.metadata if name != ROSBAG2_RECORD)
     if records:
         lines.append(f"metadata: {', '.join(records)}")
     return "\n".join(lines)
 
 
-def _offer(profile) -> str:
-    from imitation_ros.bags import qos_to_dict
-    qos = qos_to_dict(profile)
-    depth = f" {qos['depth']}" if qos["history"] == "keep_last" else ""
-    return f"{qos['reliability']}, {qos['durability']}, {qos['history']}{depth}"
+def _offer(profile: dict) -> str:
+    """One offered profile (rosbag2's mapping) in short: reliability, durability, history."""
+    def policy(name: str) -> str:
+        return str(profile.get(name, "?"))
+
+    depth = f" {profile.get('depth', '?')}" if policy("history") == "keep_last" else ""
+    return f"{policy('reliability')}, {policy('durability')}, {policy('history')}{depth}"

@@ -1,20 +1,23 @@
 """Reading our bags (any rosbag2 MCAP bag, in fact) with the mcap library: topics, counts, QoS,
-metadata records, and the raw messages in log-time order. No ROS context is needed."""
+metadata records, and the messages in log-time order, raw or decoded from the bag's own
+schemas. No ROS is needed."""
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Iterable, Iterator, NamedTuple
+from typing import Any, Callable, Iterable, Iterator, NamedTuple
 
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Schema
 from mcap.stream_reader import CRCValidationError
+from mcap_ros2.decoder import DecoderFactory
 
+from imitation_ros.bags.format import BAGFILE_INFORMATION, METADATA_FILE, load_profiles
 from imitation_ros.errors import UserError
-from imitation_ros.bags.qos import load_profiles
-from imitation_ros.bags.writer import METADATA_FILE
 
 
 class BagError(UserError, ValueError):
@@ -34,9 +37,11 @@ class TopicInfo:
     name: str
     msgtype: str
     message_count: int
-    offered_qos_profiles: list      # rclpy QoSProfile, as the publishers offered them
+    offered_qos_profiles: list[dict]    # rosbag2's mappings, as the publishers offered them
     type_hash: str
     definition: str
+    message_encoding: str = "cdr"
+    schema_encoding: str = "ros2msg"
 
 
 class BagReader:
@@ -71,6 +76,32 @@ class BagReader:
                 except (McapError, CRCValidationError) as exc:
                     raise BagError(f"{file}: damaged: {exc}") from exc
 
+    def decoder(self, topic: str) -> Callable[[bytes], Any]:
+        """A function from one of the topic's messages (CDR bytes) to an object shaped like the
+        ROS message (fields as attributes, sequences as lists, ``byte`` as int), built by
+        mcap_ros2 from the ``ros2msg`` schema stored in the bag."""
+        info = self.topics[topic]
+        schema = Schema(id=1, name=info.msgtype, encoding=info.schema_encoding,
+                        data=info.definition.encode("utf-8"))
+        try:
+            decode = DecoderFactory().decoder_for(info.message_encoding, schema)
+        except Exception as exc:    # mcap_ros2's schema parser has exception classes of its own
+            raise BagError(f"{self.path}: {topic}: the {info.msgtype} schema does not parse: "
+                           f"{exc}") from exc
+        if decode is None:
+            raise BagError(f"{self.path}: {topic}: cannot decode {info.message_encoding!r} "
+                           f"messages with a {info.schema_encoding!r} schema (only cdr with "
+                           "ros2msg)")
+
+        def checked(data: bytes):
+            try:
+                return decode(data)
+            except (ValueError, IndexError, struct.error) as exc:
+                raise BagError(f"{self.path}: {topic}: a message is not a valid "
+                               f"{info.msgtype}: {exc}") from exc
+
+        return checked
+
     def _read_summary(self, file: Path) -> None:
         with open(file, "rb") as stream:
             try:
@@ -98,12 +129,38 @@ class BagReader:
                                                      message_count=known.message_count + count)
                 continue
             schema = summary.schemas.get(channel.schema_id)
-            offered = channel.metadata.get("offered_qos_profiles", "")
+            try:
+                offered = load_profiles(channel.metadata.get("offered_qos_profiles", ""))
+            except ValueError as exc:
+                raise BagError(f"{file}: {channel.topic}: {exc}") from exc
             self.topics[channel.topic] = TopicInfo(
                 name=channel.topic, msgtype=schema.name if schema else "", message_count=count,
-                offered_qos_profiles=load_profiles(offered),
+                offered_qos_profiles=offered,
                 type_hash=channel.metadata.get("topic_type_hash", ""),
-                definition=schema.data.decode("utf-8") if schema else "")
+                definition=schema.data.decode("utf-8") if schema else "",
+                message_encoding=channel.message_encoding,
+                schema_encoding=schema.encoding if schema else "")
+
+
+def bag_metadata(directory: Path) -> dict | None:
+    """The ``rosbag2_bagfile_information`` of a bag directory's metadata.yaml (None without
+    one); BagError if it is not rosbag2 metadata."""
+    metadata = directory / METADATA_FILE
+    if not metadata.is_file():
+        return None
+    try:
+        info = yaml.safe_load(metadata.read_text(encoding="utf-8"))[BAGFILE_INFORMATION]
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise BagError(f"{metadata} is not rosbag2 metadata: {exc}") from exc
+    if not isinstance(info, dict):
+        raise BagError(f"{metadata} is not rosbag2 metadata: {BAGFILE_INFORMATION} is "
+                       f"{type(info).__name__}")
+    return info
+
+
+def mcap_files(directory: Path) -> list[Path]:
+    """The MCAP files in a bag directory, by name."""
+    return sorted(directory.glob("*.mcap"))
 
 
 def _bag_files(path: Path) -> list[Path]:
@@ -111,18 +168,16 @@ def _bag_files(path: Path) -> list[Path]:
         return [path]
     if not path.is_dir():
         raise BagError(f"no bag at {path}")
-    metadata = path / METADATA_FILE
-    if metadata.is_file():
+    info = bag_metadata(path)
+    if info is None:
+        files = mcap_files(path)
+    else:
         try:
-            info = yaml.safe_load(metadata.read_text(encoding="utf-8"))
-            info = info["rosbag2_bagfile_information"]
             files = [path / name for name in info["relative_file_paths"]]
-        except (yaml.YAMLError, KeyError, TypeError) as exc:
-            raise BagError(f"{metadata} is not rosbag2 metadata: {exc}") from exc
+        except (KeyError, TypeError) as exc:
+            raise BagError(f"{path / METADATA_FILE} is not rosbag2 metadata: {exc}") from exc
         if info.get("storage_identifier") != "mcap":
             raise BagError(f"{path}: storage {info.get('storage_identifier')!r} is not mcap")
-    else:
-        files = sorted(path.glob("*.mcap"))
     if not files:
         raise BagError(f"{path}: no MCAP file in the bag")
     for file in files:
@@ -131,4 +186,4 @@ def _bag_files(path: Path) -> list[Path]:
     return files
 
 
-__all__ = ["BagError", "BagMessage", "BagReader", "TopicInfo"]
+__all__ = ["BagError", "BagMessage", "BagReader", "TopicInfo", "bag_metadata", "mcap_files"]

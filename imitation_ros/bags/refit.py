@@ -6,23 +6,25 @@ the run's settings in the bag (MCAP metadata record ``imitation_ros/run``), so i
 same points with the same random draws. When the bag holds the learner's diagnostics, the refit
 stops at the live learner's last fit and is checked against it (and against the last recorded
 learner/policy and learner/dynamics).
+
+No ROS is needed: the messages are decoded from the schemas stored in the bag
+(:meth:`~imitation_ros.bags.reader.BagReader.decoder`) and checked by the contract's decoders
+in :mod:`imitation_ros.messages`, which the live learner runs too.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from imitation_ros import messages
 from imitation_ros.errors import UserError
 
-MODEL_CHOICES = ("unfactored", "factored", "both")
-MENTOR, OBSERVER = "mentor/state", "observer/experience"
-POLICY, DYNAMICS, DIAGNOSTICS = "learner/policy", "learner/dynamics", "learner/diagnostics"
+MENTOR, OBSERVER = messages.MENTOR_STATE, messages.OBSERVER_EXPERIENCE
+POLICY, DYNAMICS, DIAGNOSTICS = messages.POLICY, messages.DYNAMICS, messages.DIAGNOSTICS
 
 
 def recorded_config(reader):
@@ -48,9 +50,6 @@ def find_topic(reader, name: str, namespace: str = "") -> str | None:
 def refit(reader, model: str, config=None, map_file: Path | None = None,
           seed: int | None = None, namespace: str = "") -> dict:
     """Replay a bag's streams into a LearnerSession; the final estimates and fit report."""
-    from rclpy.serialization import deserialize_message
-
-    from imitation_ros.ros import contract
     from imitation_ros.learning.session import LearnerSession
 
     topics = {kind: find_topic(reader, name, namespace)
@@ -65,19 +64,19 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
     recorded = recorded_outputs(reader, topics) if live else {}
     session = LearnerSession(**session_settings(model, config, map_file, seed))
     last_fit = recorded["fits"][-1]["fit"] if recorded.get("fits") else None
-    decoders = {topics["mentor"]: ("mentor", contract.MENTOR_STATE.msg_type,
-                                   contract.decode_mentor_state, session.mentor),
-                topics["observer"]: ("observer", contract.OBSERVER_EXPERIENCE.msg_type,
-                                     contract.decode_experience, session.experience)}
-    streams = [t for t in (topics["mentor"], topics["observer"]) if t is not None]
+    streams = {topics["mentor"]: ("mentor", messages.decode_mentor_state, session.mentor)}
+    if topics["observer"] is not None:
+        streams[topics["observer"]] = ("observer", messages.decode_experience,
+                                       session.experience)
+    cdr = {topic: reader.decoder(topic) for topic in streams}
     values = session.values()
     total = sum(reader.topics[t].message_count for t in streams)
     for message in tqdm(reader.messages(streams), total=total, desc=f"refit {model}",
                         unit="msg", leave=False):
-        who, msg_type, decode, feed = decoders[message.topic]
+        who, decode, feed = streams[message.topic]
         try:
-            feed(decode(deserialize_message(message.data, msg_type)))
-        except contract.ContractError as exc:
+            feed(decode(cdr[message.topic](message.data)))
+        except messages.ContractError as exc:
             session.reject(who, exc.kind)
         while session.fit_due() and (last_fit is None or session.learner.fits < last_fit):
             values = session.fit()
@@ -102,10 +101,10 @@ def session_seed(config, seed: int | None) -> int:
 
 def session_settings(model: str, config, map_file: Path | None, seed: int | None) -> dict:
     """LearnerSession's arguments for the recorded run (or defaults, for a bag without one)."""
-    from imitation_ros.domain.gridmap import flagworld, load_map
-    from imitation_ros.domain.mdp import FlagWorldMDP
     from imitation_ros.config import EMSettings, ProtocolConfig
     from imitation_ros.control.mentor import Mentor
+    from imitation_ros.domain.gridmap import flagworld, load_map
+    from imitation_ros.domain.mdp import FlagWorldMDP
     from imitation_ros.learning.evaluation import Evaluation
 
     protocol = config.protocol if config else ProtocolConfig(map_text=flagworld().text)
@@ -124,20 +123,15 @@ def session_settings(model: str, config, map_file: Path | None, seed: int | None
 
 def recorded_outputs(reader, topics: dict) -> dict:
     """The live learner's fits (diagnostics) and its last published policy and dynamics."""
-    from rclpy.serialization import deserialize_message
-
-    from imitation_ros.ros import contract
-
     out: dict = {"fits": []}
     wanted = {topics[k]: k for k in ("policy", "dynamics", "diagnostics") if topics[k]}
-    for message in reader.messages(list(wanted)):
-        kind = wanted[message.topic]
+    cdr = {topic: reader.decoder(topic) for topic in wanted}
+    for message in reader.messages(wanted):
+        kind, msg = wanted[message.topic], cdr[message.topic](message.data)
         if kind == "diagnostics":
-            msg = deserialize_message(message.data, contract.DIAGNOSTICS.msg_type)
-            out["fits"] += [v for v in contract.decode_diagnostics(msg) if v.get("fit", 0) > 0]
+            out["fits"] += [v for v in messages.decode_diagnostics(msg) if v.get("fit", 0) > 0]
         else:
-            msg = deserialize_message(message.data, contract.POLICY.msg_type)
-            decode = contract.decode_policy if kind == "policy" else contract.decode_dynamics
+            decode = messages.decode_policy if kind == "policy" else messages.decode_dynamics
             out[kind] = decode(msg)
     return out
 

@@ -1,56 +1,113 @@
-"""A rosbag2 bag writer: a directory with one MCAP file and metadata.yaml, laid out the way
+"""Writing rosbag2 bags: a directory with one MCAP file and metadata.yaml, laid out the way
 rosbag2's MCAP storage (Jazzy) writes them, so ``ros2 bag info/play`` and Foxglove open it.
 
-No ROS context is needed: messages arrive already serialized (CDR bytes, as a ``raw=True``
-subscription or ``rclpy.serialization.serialize_message`` gives them).
+:class:`BagFileWriter` writes one MCAP file and keeps its summary; :class:`BagWriter` (the
+directory) and :mod:`imitation_ros.bags.repair` both write through it. No ROS context is needed:
+messages arrive already serialized (CDR bytes, as a ``raw=True`` subscription or
+``rclpy.serialization.serialize_message`` gives them). Only :meth:`BagWriter.add_topic` reads
+the installed interface files (:mod:`imitation_ros.bags.definitions`).
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, Writer
 
 from imitation_ros import __version__
-from imitation_ros.bags.definitions import full_type_name, message_definition, type_hash
-from imitation_ros.bags.qos import dump_profiles, qos_to_dict
+from imitation_ros.bags.format import (
+    DEFAULT_CHUNK_SIZE,
+    METADATA_FILE,
+    ROSBAG2_RECORD,
+    FileSummary,
+    TopicSummary,
+    bagfile_information,
+    dump_profiles,
+    dump_yaml,
+    load_profiles,
+    metadata_yaml,
+    rosbag2_qos,
+)
 
-#: rosbag2's metadata version in Jazzy (QoS policies stored by name).
-METADATA_VERSION = 9
-ROS_DISTRO = "jazzy"
-#: rosbag2's default MCAP chunk size.
-DEFAULT_CHUNK_SIZE = 768 * 1024
+#: BagWriter's ``compression`` choices.
 COMPRESSIONS = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}
-METADATA_FILE = "metadata.yaml"
-#: Name of the MCAP metadata record in which rosbag2 keeps its serialized metadata.
-ROSBAG2_RECORD = "rosbag2"
 
 
-@dataclass
-class _Topic:
-    name: str
-    msgtype: str
-    channel_id: int
-    offered_qos: list
-    type_hash: str
-    message_count: int = 0
+class BagFileWriter:
+    """One MCAP file of a bag, written to the binary ``stream`` (which the caller opens and
+    closes).
 
+    It registers schemas and channels and writes messages, counting them into ``summary`` (the
+    file's :class:`~imitation_ros.bags.format.FileSummary`, named as the file is in the bag);
+    :meth:`finish` adds rosbag2's metadata record and the MCAP summary and indexes.
+    """
 
-@dataclass
-class _Span:
-    """The log-time range of the messages written so far."""
+    def __init__(self, stream, summary: FileSummary, chunk_size: int = DEFAULT_CHUNK_SIZE,
+                 compression: CompressionType = CompressionType.NONE, profile: str = "ros2",
+                 library: str = f"imitation_ros {__version__}; {LIBRARY_IDENTIFIER}"):
+        self._mcap = Writer(stream, chunk_size=chunk_size, compression=compression)
+        self._mcap.start(profile=profile, library=library)
+        self.summary = summary
+        self._channels: dict[int, TopicSummary] = {}
+        self._schemas: dict[str, int] = {}      # the ros2msg schemas of add_topic, by type
 
-    count: int = 0
-    start: int = 0
-    end: int = 0
+    def add_schema(self, name: str, encoding: str, data: bytes) -> int:
+        """Register a schema; its id in this file."""
+        return self._mcap.register_schema(name=name, encoding=encoding, data=data)
 
-    def add(self, log_time: int) -> None:
-        self.start = log_time if self.count == 0 else min(self.start, log_time)
-        self.end = max(self.end, log_time)
-        self.count += 1
+    def add_channel(self, topic: str, schema_id: int, msgtype: str, message_encoding: str,
+                    metadata: dict[str, str]) -> int:
+        """Register a channel (``schema_id`` 0: none); its id in this file. The first channel of
+        a topic describes it in the summary, with the offered QoS and type hash of its rosbag2
+        ``metadata``."""
+        channel_id = self._mcap.register_channel(topic=topic, message_encoding=message_encoding,
+                                                 schema_id=schema_id, metadata=metadata)
+        summary = self.summary.topics.get(topic)
+        if summary is None:
+            try:
+                offered = load_profiles(metadata.get("offered_qos_profiles", ""))
+            except ValueError:      # a foreign or damaged channel: the text stays in the file
+                offered = []
+            summary = self.summary.topics[topic] = TopicSummary(
+                topic, msgtype, message_encoding, offered, metadata.get("topic_type_hash", ""))
+        self._channels[channel_id] = summary
+        return channel_id
+
+    def add_topic(self, topic: str, msgtype: str, definition: str, type_hash: str,
+                  offered_qos: list[dict]) -> int:
+        """A CDR channel as rosbag2 registers it: a ``ros2msg`` schema with ``definition`` (one
+        per type) and the offered QoS profiles and type hash as channel metadata."""
+        if msgtype not in self._schemas:
+            self._schemas[msgtype] = self.add_schema(msgtype, "ros2msg",
+                                                     definition.encode("utf-8"))
+        return self.add_channel(topic, self._schemas[msgtype], msgtype, "cdr",
+                                {"offered_qos_profiles": dump_profiles(offered_qos),
+                                 "topic_type_hash": type_hash})
+
+    def write(self, channel_id: int, data: bytes, log_time: int, publish_time: int,
+              sequence: int = 0) -> None:
+        """One serialized message; times in nanoseconds since the epoch."""
+        self._mcap.add_message(channel_id=channel_id, log_time=log_time, data=data,
+                               publish_time=publish_time, sequence=sequence & 0xFFFFFFFF)
+        self.summary.add(self._channels[channel_id], log_time)
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """An MCAP metadata record (string key-value pairs)."""
+        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
+    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
+                       data: bytes) -> None:
+        self._mcap.add_attachment(create_time, log_time, name, media_type, data)
+
+    def finish(self, custom_data: dict | None = None) -> dict:
+        """Write rosbag2's metadata record, then the summary, indexes and footer; returns the
+        bag information of this file (``custom_data`` included) as stored in the record."""
+        info = bagfile_information([self.summary], custom_data)
+        # rosbag2 reads this record to learn the metadata version (and so how to parse QoS)
+        self._mcap.add_metadata(ROSBAG2_RECORD, {"serialized_metadata": dump_yaml(info)})
+        self._mcap.finish()
+        return info
 
 
 class BagWriter:
@@ -75,105 +132,59 @@ class BagWriter:
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self.file_name = f"{self.path.name}_0.mcap"
         self._stream = open(self.path / self.file_name, "wb")
-        self._mcap = Writer(self._stream, chunk_size=chunk_size,
-                            compression=COMPRESSIONS[compression])
-        self._mcap.start(profile="ros2",
-                         library=f"imitation_ros {__version__}; {LIBRARY_IDENTIFIER}")
-        self._schemas: dict[str, int] = {}
-        self._topics: dict[str, _Topic] = {}
-        self._span = _Span()
+        self._file = BagFileWriter(self._stream, FileSummary(self.file_name), chunk_size,
+                                   COMPRESSIONS[compression])
+        self._channels: dict[str, int] = {}
         self.closed = False
 
     # -- topics and messages ---------------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, offered_qos=(),
                   topic_type_hash: str | None = None) -> None:
-        """Register a topic. ``offered_qos``: the publishers' QoSProfiles; the type hash defaults to
-        the installed type description's."""
-        if topic in self._topics:
+        """Register a topic of an installed message type. ``offered_qos``: the publishers'
+        profiles, as rosbag2's mappings or rclpy QoSProfiles (see
+        :func:`~imitation_ros.bags.format.rosbag2_qos`); the type hash defaults to the installed
+        type description's."""
+        # only writing needs the installed interface files (and ament_index_python)
+        from imitation_ros.bags.definitions import full_type_name, message_definition, type_hash
+
+        if topic in self._channels:
             raise ValueError(f"topic {topic!r} is already in the bag")
         msgtype = full_type_name(msgtype)
-        if msgtype not in self._schemas:
-            self._schemas[msgtype] = self._mcap.register_schema(
-                name=msgtype, encoding="ros2msg",
-                data=message_definition(msgtype).encode("utf-8"))
         digest = type_hash(msgtype) if topic_type_hash is None else topic_type_hash
-        offered_qos = list(offered_qos)
-        channel_id = self._mcap.register_channel(
-            topic=topic, message_encoding="cdr", schema_id=self._schemas[msgtype],
-            metadata={"offered_qos_profiles": dump_profiles(offered_qos),
-                      "topic_type_hash": digest})
-        self._topics[topic] = _Topic(topic, msgtype, channel_id, offered_qos, digest)
+        self._channels[topic] = self._file.add_topic(
+            topic, msgtype, message_definition(msgtype), digest,
+            [rosbag2_qos(profile) for profile in offered_qos])
 
     def has_topic(self, topic: str) -> bool:
-        return topic in self._topics
+        return topic in self._channels
 
     def write(self, topic: str, data: bytes, log_time: int, publish_time: int | None = None,
               sequence: int = 0) -> None:
         """One serialized message. ``log_time``: when it was received, ``publish_time``: when it
         was sent (defaults to ``log_time``), both in nanoseconds since the epoch."""
-        entry = self._topics[topic]
-        self._mcap.add_message(channel_id=entry.channel_id, log_time=log_time, data=data,
-                               publish_time=log_time if publish_time is None else publish_time,
-                               sequence=sequence & 0xFFFFFFFF)
-        entry.message_count += 1
-        self._span.add(log_time)
+        self._file.write(self._channels[topic], data, log_time,
+                         log_time if publish_time is None else publish_time, sequence)
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         """An MCAP metadata record (string key-value pairs), e.g. the run's configuration."""
-        self._mcap.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self._file.add_metadata(name, data)
 
     @property
     def message_count(self) -> int:
-        return self._span.count
+        return self._file.summary.message_count
 
     # -- closing ---------------------------------------------------------------------------------
-    def bag_info(self) -> dict:
-        """The rosbag2 metadata (the content of metadata.yaml's ``rosbag2_bagfile_information``)."""
-        span = self._span
-
-        def duration():     # fresh mappings each time, so the YAML has no anchors
-            return {"nanoseconds": span.end - span.start}
-
-        def start():
-            return {"nanoseconds_since_epoch": span.start}
-
-        return {
-            "version": METADATA_VERSION,
-            "storage_identifier": "mcap",
-            "duration": duration(),
-            "starting_time": start(),
-            "message_count": span.count,
-            "topics_with_message_count": [
-                {"topic_metadata": {"name": t.name, "type": t.msgtype,
-                                    "serialization_format": "cdr",
-                                    "offered_qos_profiles": [qos_to_dict(q) for q in t.offered_qos],
-                                    "type_description_hash": t.type_hash},
-                 "message_count": t.message_count}
-                for t in self._topics.values()],
-            # chunk compression belongs to the storage plugin, as in rosbag2's MCAP storage
-            "compression_format": "",
-            "compression_mode": "",
-            "relative_file_paths": [self.file_name],
-            "files": [{"path": self.file_name, "starting_time": start(), "duration": duration(),
-                       "message_count": span.count}],
-            "custom_data": self.custom_data,
-            "ros_distro": ROS_DISTRO,
-        }
-
     def close(self) -> None:
         """Write the summary and indexes, then metadata.yaml. Safe to call twice."""
         if self.closed:
             return
         self.closed = True
-        info = self.bag_info()
         try:
-            # rosbag2 reads this record to learn the metadata version (and so how to parse QoS)
-            self._mcap.add_metadata(ROSBAG2_RECORD, {"serialized_metadata": _dump(info)})
-            self._mcap.finish()
+            info = self._file.finish(self.custom_data)
         finally:
             self._stream.close()
         temporary = self.path / f".{METADATA_FILE}.tmp"
-        temporary.write_text(_dump({"rosbag2_bagfile_information": info}), encoding="utf-8")
+        temporary.write_text(metadata_yaml(info), encoding="utf-8")
         os.replace(temporary, self.path / METADATA_FILE)
 
     def __enter__(self) -> "BagWriter":
@@ -182,6 +193,3 @@ class BagWriter:
     def __exit__(self, *exc) -> None:
         self.close()
 
-
-def _dump(data: dict) -> str:
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=False)

@@ -14,8 +14,8 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 
 from imitation_ros.bags import BagReader, BagWriter
-from imitation_ros.bags.qos import qos_from_dict
-from imitation_ros.bags.repair import METADATA_FILE, repair
+from imitation_ros.bags.format import METADATA_FILE
+from imitation_ros.bags.repair import repair
 from imitation_ros.cli.main import main
 from imitation_ros.errors import UserError
 
@@ -52,7 +52,7 @@ def recorded(tmp_path_factory):
         for i in range(N_MESSAGES):
             topic, msgtype, data = message(i)
             if not bag.has_topic(topic):
-                bag.add_topic(topic, msgtype, offered_qos=[qos_from_dict(QOS)])
+                bag.add_topic(topic, msgtype, offered_qos=[QOS])
             bag.write(topic, data, log_time=i + 1, publish_time=i + 1, sequence=i)
     mcap_file, = path.glob("*.mcap")
     with open(mcap_file, "rb") as stream:

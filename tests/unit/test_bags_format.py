@@ -14,6 +14,7 @@ from geometry_msgs.msg import PoseStamped
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from mcap.reader import make_reader
+from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
 from nav_msgs.msg import OccupancyGrid
 from rclpy.duration import Duration
@@ -29,18 +30,26 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
 
+from imitation_ros import messages
 from imitation_ros.bags import (
     BagError,
     BagReader,
     BagWriter,
-    dump_profiles,
-    load_profiles,
     message_definition,
-    qos_to_dict,
     type_hash,
     type_name_of,
 )
 from imitation_ros.bags.definitions import SEPARATOR
+from imitation_ros.bags.format import (
+    FileSummary,
+    TopicSummary,
+    bagfile_information,
+    dump_profiles,
+    load_profiles,
+    rosbag2_qos,
+)
+from imitation_ros.ros import contract
+from imitation_ros.ros.qos import qos_from_dict
 
 SHARE = Path(sys.prefix) / "share"
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -221,7 +230,7 @@ def test_round_trip_with_our_reader(bag):
         assert fields_of(deserialize_message(item.data, type(msg))) == fields_of(msg)
     only = list(reader.messages(["observer/experience"]))
     assert [deserialize_message(m.data, Int64MultiArray).data[0] for m in only] == list(range(50))
-    assert qos_to_dict(reader.topics["map"].offered_qos_profiles[0]) == qos_to_dict(LATCHED)
+    assert reader.topics["map"].offered_qos_profiles == [rosbag2_qos(LATCHED)]
 
 
 @given(st.lists(st.tuples(st.integers(0, 2 ** 40), st.lists(st.integers(-2 ** 63, 2 ** 63 - 1),
@@ -275,10 +284,10 @@ def test_qos_profiles_round_trip_through_rosbag2_yaml(history, depth, reliabilit
                          lifespan=Duration(nanoseconds=nanoseconds // 3),
                          liveliness_lease_duration=Duration(nanoseconds=nanoseconds // 7),
                          avoid_ros_namespace_conventions=avoid)
-    text = dump_profiles([profile])
+    text = dump_profiles([rosbag2_qos(profile)])
     assert yaml.safe_load(text)[0]["reliability"] == reliability.name.lower()
     (back,) = load_profiles(text)
-    assert qos_to_dict(back) == qos_to_dict(profile)
+    assert rosbag2_qos(qos_from_dict(back)) == rosbag2_qos(profile) == rosbag2_qos(back)
 
 
 def test_reader_rejects_what_is_not_a_closed_bag(tmp_path):
@@ -297,3 +306,108 @@ def test_reader_rejects_what_is_not_a_closed_bag(tmp_path):
     assert BagReader(tmp_path / "open").message_count == 1
     with pytest.raises(FileExistsError):
         BagWriter(tmp_path / "open")
+
+
+def test_offered_qos_as_mappings_or_rclpy_profiles_make_the_same_bag(tmp_path):
+    shared = rosbag2_qos(RELIABLE)
+    for name, offered in (("mappings", shared), ("profiles", RELIABLE)):
+        with BagWriter(tmp_path / name / "bag") as writer:
+            writer.add_topic("a", "std_msgs/msg/Int64MultiArray", [offered])
+            writer.add_topic("b", "std_msgs/msg/Int64MultiArray", [offered])
+            writer.write("a", serialize_message(Int64MultiArray(data=[1])), 1)
+    texts = [(tmp_path / name / "bag/metadata.yaml").read_text()
+             for name in ("mappings", "profiles")]
+    assert texts[0] == texts[1] and "&id" not in texts[0]      # one mapping twice: no anchors
+    assert BagReader(tmp_path / "mappings/bag").topics["b"].offered_qos_profiles == [shared]
+    partial = {k: v for k, v in shared.items() if k != "depth"}
+    with BagWriter(tmp_path / "partial") as writer, pytest.raises(ValueError, match="depth"):
+        writer.add_topic("a", "std_msgs/msg/Int64MultiArray", [partial])
+
+
+def test_bagfile_information_of_a_split_bag_counts_every_file():
+    topic = {"serialization_format": "cdr", "offered_qos_profiles": [], "type_hash": "h"}
+    first, second, empty = FileSummary("b_0.mcap"), FileSummary("b_1.mcap"), FileSummary("b_2")
+    for file, times in ((first, [5, 3]), (second, [9, 7, 8])):
+        file.topics["a"] = TopicSummary("a", "std_msgs/msg/String", **topic)
+        for log_time in times:
+            file.add(file.topics["a"], log_time)
+    second.topics["b"] = TopicSummary("b", "std_msgs/msg/Int64MultiArray", **topic)
+    info = bagfile_information([first, second, empty], {"k": "v"})
+    assert info["message_count"] == 5 and info["relative_file_paths"] == ["b_0.mcap",
+                                                                          "b_1.mcap", "b_2"]
+    assert info["starting_time"] == {"nanoseconds_since_epoch": 3}
+    assert info["duration"] == {"nanoseconds": 6}
+    assert [(t["topic_metadata"]["name"], t["message_count"])
+            for t in info["topics_with_message_count"]] == [("a", 5), ("b", 0)]
+    assert [(f["starting_time"]["nanoseconds_since_epoch"], f["duration"]["nanoseconds"],
+             f["message_count"]) for f in info["files"]] == [(3, 2, 2), (7, 2, 3), (0, 0, 0)]
+    assert info["custom_data"] == {"k": "v"} and info["version"] == 9
+
+
+def test_messages_decoded_from_the_bags_schemas_decode_as_rclpy_messages_do(tmp_path):
+    """What the offline refit decodes (mcap_ros2, the bag's schema) gives the contract's
+    decoders the same values, bit for bit, as the live learner's rclpy messages."""
+    rng = np.random.default_rng(3)
+    pi = rng.dirichlet(np.ones(4), size=5)
+    tau = rng.dirichlet(np.ones(3), size=(2, 4))
+    wrong = contract.encode_mentor_state(1, False, 2)
+    wrong.layout.dim[0].label = "state"
+    sent = [("/mentor/state", contract.encode_mentor_state(7, True, 3),
+             messages.decode_mentor_state),
+            ("/mentor/state", wrong, messages.decode_mentor_state),
+            ("/observer/experience", contract.encode_experience(8, False, 2, 1),
+             messages.decode_experience),
+            ("/learner/policy", contract.encode_policy(pi), messages.decode_policy),
+            ("/learner/dynamics", contract.encode_dynamics(tau), messages.decode_dynamics),
+            ("/learner/diagnostics", contract.encode_diagnostics(
+                "em_learner", "fit 1", {"fit": 1, "log_likelihood": -1 / 3, "converged": True},
+                level=DiagnosticStatus.WARN), messages.decode_diagnostics)]
+    with BagWriter(tmp_path / "bag") as writer:
+        for i, (topic, msg, _) in enumerate(sent):
+            if not writer.has_topic(topic):
+                writer.add_topic(topic, type_name_of(msg))
+            writer.write(topic, serialize_message(msg), log_time=i + 1)
+    reader = BagReader(tmp_path / "bag")
+    decoders = {topic: reader.decoder(topic) for topic in reader.topics}
+
+    def outcome(decode, msg):
+        try:
+            return decode(msg)
+        except messages.ContractError as exc:
+            return exc.kind
+
+    for (topic, msg, decode), item in zip(sent, reader.messages()):
+        ours, theirs = outcome(decode, decoders[topic](item.data)), outcome(decode, msg)
+        if isinstance(theirs, np.ndarray):
+            assert ours.tobytes() == theirs.tobytes()
+        else:
+            assert ours == theirs
+    assert outcome(messages.decode_mentor_state, wrong) == "bad_layout"
+    (status,) = messages.decode_diagnostics(decoders["/learner/diagnostics"](item.data))
+    assert status["level"] == messages.WARN and status["log_likelihood"] == -1 / 3
+
+
+def test_reader_reports_what_it_cannot_decode_or_parse(tmp_path):
+    path = tmp_path / "foreign.mcap"
+    with open(path, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros2", library="test")
+        idl = writer.register_schema("pkg/msg/Thing", "ros2idl", b"module pkg {};")
+        text = writer.register_schema("std_msgs/msg/String", "ros2msg", b"string data\n")
+        writer.register_channel("idl", "cdr", idl)
+        writer.register_channel("text", "cdr", text)
+        writer.finish()
+    reader = BagReader(path)
+    with pytest.raises(BagError, match="ros2idl"):
+        reader.decoder("idl")
+    with pytest.raises(BagError, match="not a valid std_msgs/msg/String"):
+        reader.decoder("text")(b"\x00\x01\x00\x00\x03\x00\x00\x00\xff\xfe\x00")  # not UTF-8
+    bad = tmp_path / "bad_qos.mcap"
+    with open(bad, "wb") as stream:
+        writer = Writer(stream)
+        writer.start(profile="ros2", library="test")
+        schema = writer.register_schema("std_msgs/msg/String", "ros2msg", b"string data\n")
+        writer.register_channel("a", "cdr", schema, {"offered_qos_profiles": "depth: [1"})
+        writer.finish()
+    with pytest.raises(BagError, match="a: offered QoS profiles are not YAML"):
+        BagReader(bad)

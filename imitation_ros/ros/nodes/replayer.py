@@ -21,8 +21,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from imitation_ros.bags import BagReader, message_class, qos_to_dict
+from imitation_ros.bags import BagReader, message_class
 from imitation_ros.errors import UserError
+from imitation_ros.ros.qos import qos_from_dict
 from imitation_ros.ros.runtime import declare, run_node
 
 TOPICS_DESCRIPTION = "topics to replay (fully qualified, as in the bag); empty = all"
@@ -57,7 +58,7 @@ class Replayer(Node):
         self.outputs = {}
         for name in wanted:
             info = reader.topics[name]
-            qos = self._replay_qos(info.offered_qos_profiles)
+            qos = self._replay_qos(name, info.offered_qos_profiles)
             self.outputs[name] = (self.create_publisher(message_class(info.msgtype), name,
                                                             qos), qos)
         self.messages = reader.messages(wanted)
@@ -71,10 +72,14 @@ class Replayer(Node):
         self.get_logger().info(f"replaying {sum(reader.topics[t].message_count for t in wanted)} "
                                f"messages on {len(wanted)} topics at rate {self.params.rate}")
 
-    def _replay_qos(self, offered) -> QoSProfile:
+    def _replay_qos(self, topic: str, recorded: list[dict]) -> QoSProfile:
         """The recorded offer if every publisher offered the same (rosbag2's rule), else
         reliable / volatile."""
-        if offered and all(_compatibility(p) == _compatibility(offered[0]) for p in offered):
+        try:
+            offered = [qos_from_dict(profile) for profile in recorded]
+        except ValueError as exc:
+            raise UserError(f"{topic}: {exc}") from None
+        if offered and all(_compatibility(p) == _compatibility(recorded[0]) for p in recorded):
             qos = offered[0]
             if qos.history != HistoryPolicy.KEEP_ALL and qos.depth < 1:
                 qos.history, qos.depth = HistoryPolicy.KEEP_LAST, self.params.depth
@@ -143,11 +148,11 @@ class Replayer(Node):
             self.get_logger().info(f"stopped after {self.count} messages")
 
 
-def _compatibility(profile: QoSProfile) -> tuple:
-    """The policies that decide whether endpoints match (history and lifespan do not)."""
-    d = qos_to_dict(profile)
-    return tuple(str(d[k]) for k in ("reliability", "durability", "deadline", "liveliness",
-                                     "liveliness_lease_duration"))
+def _compatibility(profile: dict) -> tuple:
+    """The recorded policies that decide whether endpoints match (history and lifespan do
+    not)."""
+    return tuple(str(profile[k]) for k in ("reliability", "durability", "deadline", "liveliness",
+                                           "liveliness_lease_duration"))
 
 
 def main(args=None) -> int:
