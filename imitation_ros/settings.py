@@ -159,7 +159,7 @@ SETTINGS: tuple[Setting, ...] = (
     _s("em_init", "random", "random or prior initialisation of each fit", ("em_learner",),
        choices=("random", "prior")),
     _s("dynamics_every", 0, "publish learner/dynamics every this many fits too (0 = only at "
-       "shutdown; unfactored it is S*A*S doubles)", ("em_learner",), low=0),
+       "shutdown; unfactored it is S x A x S doubles)", ("em_learner",), low=0),
     _s("evaluate", False, "report errors against the true world (map_file, slip, gamma) and the "
        "observer's epsilon schedule", ("em_learner",)),
     _s("checkpoint_path", "", "learner checkpoint (.npz): resumed from at start if it exists, "
@@ -170,7 +170,7 @@ SETTINGS: tuple[Setting, ...] = (
     # -- the recorder -----------------------------------------------------------------------------
     _s("topics", TOPIC_NAMES, "topics to record; relative names resolve in the node's "
        "namespace (default: every topic of the contract)", ("recorder",)),
-    _s("bag", "", "bag directory to create; empty = bags/rosbag2_<date>-<time>", ("recorder",)),
+    _s("bag", "", "bag directory to create; empty = bags/rosbag2_DATE-TIME", ("recorder",)),
     _s("chunk_size", 768 * 1024, "MCAP chunk size in bytes (uncompressed)", ("recorder",),
        low=1, high=2 ** 31),
     _s("compression", "none", "chunk compression: none (rosbag2's default) or zstd",
@@ -252,8 +252,9 @@ def add_flag(parser: argparse.ArgumentParser, name: str, node: str = "em_learner
     """Add the flag of setting ``name`` (type, default, range and help from the table);
     ``overrides`` replace argparse keywords (e.g. ``choices`` with an extra one)."""
     setting = get(name, node)
-    kwargs: dict = {"default": setting.default, "help": f"{setting.help} "
-                    f"(default {setting.default!r})".replace("%", "%%")}
+    shown = overrides.get("default", setting.default)
+    kwargs: dict = {"default": setting.default,
+                    "help": f"{setting.help} (default {shown!r})".replace("%", "%%")}
     if setting.type is bool:
         kwargs["action"] = argparse.BooleanOptionalAction
     elif setting.choices:

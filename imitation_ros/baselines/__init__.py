@@ -2,7 +2,7 @@
 anchors, all under one interface (:class:`Agent`: reset / act / observe / observe_mentor).
 
 :data:`BASELINES` maps each method id to its class and the settings the experiments use (the
-papers' values where they state them, tuned on FlagWorld where they do not; see the README);
+papers' values where they state them, tuned on FlagWorld where they do not; see docs/results.md);
 :func:`make_agent` builds one for a given MDP. Our own method (ParamImit) is not here: it is the
 core's :class:`~imitation_ros.experiments.protocol.ImitationRun`.
 """
