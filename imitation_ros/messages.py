@@ -109,14 +109,24 @@ def _flag(value: int, what: str) -> bool:
     return bool(value)
 
 
+def _check_values(msg, label: str, n_values: int, what: str) -> None:
+    """A stream message's one labelled dimension, holding exactly ``n_values`` values: checked
+    before the values are unpacked, so a self-consistent message of another size is a layout
+    error, not a crash."""
+    (size,) = _check_dims(msg, [label], what)
+    if size != n_values:
+        raise ContractError("bad_layout", f"{what}: {size} values, the contract says "
+                                          f"{n_values} ({label})")
+
+
 def decode_mentor_state(msg) -> MentorState:
-    _check_dims(msg, [MENTOR_STATE_LABEL], MENTOR_STATE)
+    _check_values(msg, MENTOR_STATE_LABEL, 3, MENTOR_STATE)
     step, start, state = msg.data
     return MentorState(int(step), _flag(start, MENTOR_STATE), int(state))
 
 
 def decode_experience(msg) -> Experience:
-    _check_dims(msg, [EXPERIENCE_LABEL], OBSERVER_EXPERIENCE)
+    _check_values(msg, EXPERIENCE_LABEL, 4, OBSERVER_EXPERIENCE)
     step, start, state, action = msg.data
     return Experience(int(step), _flag(start, OBSERVER_EXPERIENCE), int(state), int(action))
 

@@ -4,6 +4,7 @@ schemas. No ROS is needed."""
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -159,8 +160,11 @@ def bag_metadata(directory: Path) -> dict | None:
 
 
 def mcap_files(directory: Path) -> list[Path]:
-    """The MCAP files in a bag directory, by name."""
-    return sorted(directory.glob("*.mcap"))
+    """The MCAP files in a bag directory, in the order a split bag was written (by name, with
+    numbers compared as numbers: ``bag_2`` before ``bag_10``)."""
+    def key(path: Path):
+        return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+    return sorted(directory.glob("*.mcap"), key=key)
 
 
 def _bag_files(path: Path) -> list[Path]:

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from std_msgs.msg import Int64MultiArray, MultiArrayDimension
 
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import flagworld
@@ -120,3 +121,20 @@ def test_encoded_messages_share_no_fields():
     a, b = contract.encode_experience(0, True, 1, -1), contract.encode_experience(1, False, 2, 3)
     a.layout.dim[0].size = 9
     assert b.layout.dim[0].size == 4
+
+
+@pytest.mark.parametrize("decode,label,size", [
+    (contract.decode_mentor_state, contract.MENTOR_STATE_LABEL, 4),
+    (contract.decode_mentor_state, contract.MENTOR_STATE_LABEL, 0),
+    (contract.decode_experience, contract.EXPERIENCE_LABEL, 5),
+    (contract.decode_experience, contract.EXPERIENCE_LABEL, 3),
+])
+def test_a_stream_message_of_another_size_is_a_layout_error(decode, label, size):
+    """Right label, a self-consistent layout, the wrong number of values: refused by its size
+    before anything is unpacked."""
+    msg = Int64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=label, size=size, stride=size)]
+    msg.data = array.array("q", range(size))
+    with pytest.raises(contract.ContractError) as error:
+        decode(msg)
+    assert error.value.kind == "bad_layout" and f"{size} values" in str(error.value)

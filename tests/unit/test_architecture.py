@@ -76,7 +76,7 @@ import importlib, pkgutil
 import imitation_ros
 skipped = ("imitation_ros.ros",)
 for info in pkgutil.walk_packages(imitation_ros.__path__, "imitation_ros."):
-    if not info.name.startswith(skipped):
+    if not info.name.startswith(skipped) and not info.name.endswith("__main__"):
         importlib.import_module(info.name)
 print("imported")
 """
