@@ -29,9 +29,13 @@ from imitation_ros.learning.statistics import TransitionCounts
 
 
 class ConvergenceMonitor:
-    """Tracks the EM objective and decides convergence (in the style of hmmlearn's monitor).
+    """Records the EM objective, counts the iterations and decides when EM stops (in the style of
+    hmmlearn's monitor).
 
-    Converged when the objective per observed transition improved by less than ``tol``.
+    ``history[0]`` is the objective of the initial parameters, ``history[k]`` the one after
+    iteration ``k``, and ``iter`` the number of iterations reported. Converged when the objective
+    per observed transition improved by less than ``tol``; done when converged or after ``n_iter``
+    iterations.
     """
 
     def __init__(self, tol: float, n_iter: int, scale: float = 1.0):
@@ -40,12 +44,20 @@ class ConvergenceMonitor:
         self.iter = 0
 
     def report(self, objective: float) -> None:
+        """Record the objective of the current parameters: the first report is of the initial
+        ones, every later one of one more iteration."""
+        if self.history:
+            self.iter += 1
         self.history.append(float(objective))
 
     @property
     def converged(self) -> bool:
         return len(self.history) >= 2 and \
             (self.history[-1] - self.history[-2]) / self.scale < self.tol
+
+    @property
+    def done(self) -> bool:
+        return self.converged or self.iter >= self.n_iter
 
 
 @dataclass
@@ -88,6 +100,23 @@ class DynamicsEstimate:
                          np.sum(unlisted * np.log(self.default.ravel())))
 
 
+@dataclass(frozen=True)
+class EMState:
+    """The results of a fit (not the estimator's settings): what :meth:`ImitationEM.to_state`
+    gives and :meth:`ImitationEM.load_state` takes back. ``history`` and ``scale`` are the
+    convergence monitor's."""
+
+    pi: np.ndarray
+    tau: DynamicsEstimate
+    log_likelihood: float
+    objective: float
+    n_iter: int
+    converged: bool
+    fit_seconds: float
+    history: tuple[float, ...]
+    scale: float
+
+
 class _Evidence:
     """The counts laid out for EM: index arrays built once per fit."""
 
@@ -128,8 +157,10 @@ class ImitationEM:
 
     Estimator API in the style of hmmlearn / scikit-learn: :meth:`fit` returns ``self`` and sets
     ``pi_`` (dense [S, A]), ``tau_`` (:class:`DynamicsEstimate`), ``log_likelihood_``,
-    ``objective_``, ``n_iter_``, ``converged_`` and ``monitor_``; :meth:`score` gives the
-    incomplete-data log-likelihood of a data set under the fitted parameters.
+    ``objective_``, ``n_iter_``, ``converged_``, ``fit_seconds_`` and ``monitor_``; :meth:`score`
+    gives the incomplete-data log-likelihood of a data set under the fitted parameters.
+    :meth:`to_state` and :meth:`load_state` carry a fit's results from one estimator to another
+    with the same settings (a checkpoint in between).
 
     Parameters
     ----------
@@ -207,20 +238,63 @@ class ImitationEM:
             resp = np.full((J, A), 1.0 / A)
         self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, scale=ev.n_observations)
         pi, tau = self._m_step(ev, resp)
-        resp, ll, objective = self._e_step(ev, pi, tau)
-        self.monitor_.report(objective)
-        for _ in range(self.n_iter):
-            pi, tau = self._m_step(ev, resp)
+        while True:
             resp, ll, objective = self._e_step(ev, pi, tau)
-            self.monitor_.iter += 1
             self.monitor_.report(objective)
-            if self.monitor_.converged:
+            if self.monitor_.done:
                 break
+            pi, tau = self._m_step(ev, resp)
         self.pi_, self.tau_ = pi, tau
         self.log_likelihood_, self.objective_ = ll, objective
         self.n_iter_ = self.monitor_.iter
         self.converged_ = self.monitor_.converged
         self.fit_seconds_ = time.perf_counter() - started
+        return self
+
+    def to_state(self) -> EMState:
+        """The fitted results, as copies."""
+        tau = self.tau_
+        return EMState(self.pi_.copy(),
+                       DynamicsEstimate(tau.n_contexts, tau.n_actions, tau.n_outcomes,
+                                        tau.keys.copy(), tau.values.copy(), tau.default.copy()),
+                       self.log_likelihood_, self.objective_, self.n_iter_,
+                       bool(self.converged_), self.fit_seconds_, tuple(self.monitor_.history),
+                       self.monitor_.scale)
+
+    def load_state(self, state: EMState) -> "ImitationEM":
+        """Take the results of an earlier fit with these settings, as if :meth:`fit` had just
+        given them; returns ``self``. Raises ValueError, changing nothing, if they cannot be."""
+        S, A = self.n_states, self.n_actions
+        C = S if self.factoring is None else self.factoring.n_locations
+        # copies: the state stays the caller's
+        pi = np.array(state.pi, dtype=np.float64)
+        tau = state.tau
+        keys = np.array(tau.keys)
+        values = np.array(tau.values, dtype=np.float64)
+        default = np.array(tau.default, dtype=np.float64)
+        if pi.shape != (S, A) or not np.all(np.isfinite(pi)):
+            raise ValueError(f"the policy must be finite [{S}, {A}], got shape {pi.shape}")
+        if (tau.n_contexts, tau.n_actions, tau.n_outcomes) != (C, A, C) or \
+                default.shape != (C, A):
+            raise ValueError(f"the dynamics must be [{C}, {A}, {C}]")
+        if keys.dtype.kind != "i" or keys.ndim != 1 or values.shape != keys.shape or \
+                np.any(np.diff(keys) <= 0) or (keys.size and not 0 <= keys[0] <= keys[-1] <
+                                               C * A * C):
+            raise ValueError("the dynamics' keys are malformed")
+        monitor = ConvergenceMonitor(self.tol, self.n_iter, scale=float(state.scale))
+        for objective in state.history:
+            monitor.report(objective)
+        if not monitor.history or (monitor.iter, monitor.converged) != \
+                (int(state.n_iter), bool(state.converged)):
+            raise ValueError("the fit's iteration count and convergence do not match its "
+                             "objective history")
+        self.pi_ = pi
+        self.tau_ = DynamicsEstimate(C, A, C, keys.astype(np.int64), values, default)
+        self.log_likelihood_, self.objective_ = float(state.log_likelihood), \
+            float(state.objective)
+        self.n_iter_, self.converged_ = monitor.iter, monitor.converged
+        self.fit_seconds_ = float(state.fit_seconds)
+        self.monitor_ = monitor
         return self
 
     def score(self, stats: TransitionCounts) -> float:

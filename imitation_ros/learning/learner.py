@@ -13,8 +13,33 @@ from dataclasses import dataclass
 import numpy as np
 
 from imitation_ros.domain.mdp import LocationFactoring
-from imitation_ros.learning.em import ImitationEM
+from imitation_ros.learning.em import EMState, ImitationEM
 from imitation_ros.learning.statistics import TransitionCounts
+
+
+@dataclass(frozen=True)
+class Admission:
+    """What became of one stream message: rejected for ``reason``, or accepted; an accepted
+    message that follows the previous one completes a transition from the ``previous`` state."""
+
+    reason: str | None = None
+    previous: int | None = None
+
+    @property
+    def accepted(self) -> bool:
+        return self.reason is None
+
+
+@dataclass(frozen=True)
+class StreamState:
+    """A :class:`StreamTracker`'s state; ``last_step`` and ``last_payload`` are None before the
+    first accepted message."""
+
+    last_step: int | None
+    last_payload: int | None
+    gaps: int
+    lost_steps: int
+    episodes: int
 
 
 class StreamTracker:
@@ -61,6 +86,46 @@ class StreamTracker:
         self.last_step, self.last_payload = step, payload
         return previous
 
+    def to_state(self) -> StreamState:
+        return StreamState(self.last_step, self.last_payload, self.gaps, self.lost_steps,
+                           self.episodes)
+
+    @classmethod
+    def from_state(cls, state: StreamState, n_states: int, name: str) -> "StreamTracker":
+        """A tracker in ``state``, whose payloads are states below ``n_states``; a ValueError
+        naming the stream (``name``) if it is not a state a tracker can be in."""
+        started = state.last_step is not None
+        if started != (state.last_payload is not None):
+            raise ValueError(f"{name} stream state is inconsistent")
+        if (started and (state.last_step < 0 or not 0 <= state.last_payload < n_states)) or \
+                min(state.gaps, state.lost_steps, state.episodes) < 0:
+            raise ValueError(f"{name} stream state is out of range")
+        stream = cls()
+        stream.last_step, stream.last_payload = state.last_step, state.last_payload
+        stream.gaps, stream.lost_steps, stream.episodes = state.gaps, state.lost_steps, \
+            state.episodes
+        return stream
+
+
+@dataclass(frozen=True)
+class LearnerState:
+    """Everything an :class:`ImitationLearner` knows, so that another one built with the same
+    settings continues exactly where it was (:meth:`ImitationLearner.to_state`, ``load_state``).
+
+    ``counts`` are :meth:`TransitionCounts.to_arrays`, ``rng`` the random stream's
+    ``bit_generator.state``, ``model`` the current estimate.
+    """
+
+    settings: dict
+    factoring: LocationFactoring | None
+    counts: dict[str, np.ndarray]
+    mentor_stream: StreamState
+    observer_stream: StreamState
+    rejected: dict[str, int]
+    fits: int
+    rng: dict
+    model: EMState
+
 
 @dataclass(frozen=True)
 class FitReport:
@@ -78,7 +143,8 @@ class ImitationLearner:
 
     ``em_options`` go to :class:`ImitationEM` (n_iter, tol, tau_prior, pi_prior, init). Every
     refit starts from a fresh initialisation drawn from ``rng``: warm starts lock in wrong actions,
-    since EM cannot revive a probability that has collapsed to near zero.
+    since EM cannot revive a probability that has collapsed to near zero. :meth:`to_state` and
+    :meth:`load_state` hand everything it knows to another learner with the same settings.
     """
 
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None = None,
@@ -98,22 +164,24 @@ class ImitationLearner:
                            random_state=random_state, **self.em_options)
 
     # -- evidence ------------------------------------------------------------------------------
-    def observe_mentor(self, step: int, state: int, episode_start: bool = False) -> str | None:
-        """Feed one mentor state; returns None if accepted, else the reason it was rejected."""
-        previous = self._admit("mentor", self.mentor_stream, step, state, episode_start)
-        if isinstance(previous, int):
-            self.stats.add_mentor(previous, state)
-        return previous if isinstance(previous, str) else None
+    def observe_mentor(self, step: int, state: int, episode_start: bool = False) -> Admission:
+        """Feed one mentor state; the admission says whether it was taken and whether it
+        completed a transition."""
+        admission = self._admit("mentor", self.mentor_stream, step, state, episode_start)
+        if admission.previous is not None:
+            self.stats.add_mentor(admission.previous, state)
+        return admission
 
     def observe_observer(self, step: int, state: int, action: int,
-                         episode_start: bool = False) -> str | None:
+                         episode_start: bool = False) -> Admission:
         """Feed one observer step: the state reached and the action, taken at the previous step,
-        that led to it (ignored on an episode start, where it is -1 by convention)."""
-        previous = self._admit("observer", self.observer_stream, step, state, episode_start,
-                               action)
-        if isinstance(previous, int):
-            self.stats.add_observer(previous, action, state)
-        return previous if isinstance(previous, str) else None
+        that led to it (ignored on an episode start, where it is -1 by convention); the admission
+        as for :meth:`observe_mentor`."""
+        admission = self._admit("observer", self.observer_stream, step, state, episode_start,
+                                action)
+        if admission.previous is not None:
+            self.stats.add_observer(admission.previous, action, state)
+        return admission
 
     def invalid(self, step: int, state: int, action: int | None = None,
                 episode_start: bool = False) -> str | None:
@@ -126,9 +194,8 @@ class ImitationLearner:
         return "negative_step" if step < 0 else None
 
     def _admit(self, who: str, stream: StreamTracker, step: int, state: int,
-               episode_start: bool, action: int | None = None):
-        """Check and record one message: the rejection reason (str), or the previous state (int)
-        when the message completes a transition, or None."""
+               episode_start: bool, action: int | None = None) -> Admission:
+        """Check one message and record it in ``stream`` (accepted) or the counters (not)."""
         reason = self.invalid(step, state, action, episode_start) or \
             stream.check(step, episode_start)
         if reason is None and stream.joins(step, episode_start) and \
@@ -136,8 +203,8 @@ class ImitationLearner:
             reason = "impossible_transition"
         if reason is not None:
             self.rejected[f"{who}_{reason}"] += 1
-            return reason
-        return stream.push(step, episode_start, int(state))
+            return Admission(reason=reason)
+        return Admission(previous=stream.push(step, episode_start, int(state)))
 
     def _possible(self, state: int, next_state: int) -> bool:
         if self.factoring is None:
@@ -158,3 +225,66 @@ class ImitationLearner:
     @property
     def pi_hat(self) -> np.ndarray:
         return self.model.pi_
+
+    # -- state ---------------------------------------------------------------------------------
+    @property
+    def settings(self) -> dict:
+        """What the learner was built with, as plain values: its sizes, whether it is factored
+        and its EM options (``em.<name>``)."""
+        return {"n_states": self.n_states, "n_actions": self.n_actions,
+                "factored": self.factoring is not None,
+                **{f"em.{name}": value for name, value in self.em_options.items()}}
+
+    def to_state(self) -> LearnerState:
+        """Everything the learner knows, as copies."""
+        return LearnerState(self.settings, self.factoring, self.stats.to_arrays(),
+                            self.mentor_stream.to_state(), self.observer_stream.to_state(),
+                            dict(self.rejected), self.fits, self.rng.bit_generator.state,
+                            self.model.to_state())
+
+    def load_state(self, state: LearnerState) -> None:
+        """Continue from ``state``, the :meth:`to_state` of a learner with the same settings.
+        Everything is checked before anything changes: a ValueError or TypeError (saying what
+        is wrong) leaves the learner as it was."""
+        self._check_settings(state)
+        stats = TransitionCounts.from_arrays(state.counts)
+        if (stats.n_states, stats.n_actions) != (self.n_states, self.n_actions):
+            raise ValueError("the counts are for another state or action space")
+        streams = [StreamTracker.from_state(stream, self.n_states, who) for who, stream in
+                   (("mentor", state.mentor_stream), ("observer", state.observer_stream))]
+        kind = type(self.rng.bit_generator)
+        saved_kind = state.rng.get("bit_generator") if isinstance(state.rng, dict) else None
+        if saved_kind != kind.__name__:
+            raise ValueError(f"random stream of type {saved_kind!r}, the learner uses "
+                             f"{kind.__name__}")
+        kind().state = state.rng   # raises on a malformed state, leaving our stream alone
+        model = self._estimator(random_state=None).load_state(state.model)
+        if not isinstance(state.rejected, dict) or not all(
+                isinstance(k, str) and isinstance(v, int) and v >= 0
+                for k, v in state.rejected.items()):
+            raise ValueError("rejection counters must be non-negative integers")
+        if not isinstance(state.fits, int) or state.fits < 0:
+            raise ValueError("the fit count must be a non-negative integer")
+        self.stats = stats
+        self.mentor_stream, self.observer_stream = streams
+        self.rng.bit_generator.state = state.rng
+        self.model = model
+        self.rejected.clear()
+        self.rejected.update(state.rejected)
+        self.fits = state.fits
+
+    def _check_settings(self, state: LearnerState) -> None:
+        current, saved = self.settings, state.settings
+        if not isinstance(saved, dict):
+            raise ValueError("the settings must be a mapping")
+        differing = sorted(k for k in current.keys() | saved.keys()
+                           if current.get(k) != saved.get(k))
+        if differing:
+            described = "; ".join(f"{k}: checkpoint {saved.get(k)!r}, learner "
+                                  f"{current.get(k)!r}" for k in differing)
+            raise ValueError(f"written for other settings ({described})")
+        if self.factoring is not None:
+            for name in ("location_of_state", "successor"):
+                if state.factoring is None or not np.array_equal(
+                        getattr(state.factoring, name), getattr(self.factoring, name)):
+                    raise ValueError(f"written for another factoring ({name} differs)")

@@ -50,24 +50,22 @@ class LearnerSession:
     def mentor(self, msg: MentorState) -> None:
         if self._hold("mentor", msg):
             return
-        stream = self.learner.mentor_stream
-        previous, joins = stream.last_payload, stream.joins(msg.step, msg.episode_start)
-        if self.learner.observe_mentor(msg.step, msg.state, msg.episode_start) is None:
-            if joins and self.evaluation is not None:
-                mdp, actions = self.evaluation.mdp, self.evaluation.mentor.actions
-                self.mentor_reward += float(mdp.rewards[previous, actions[previous]])
-            if not self.sync and msg.episode_start and msg.step < self.target - self.refit_every:
-                # a restarted mentor counts from its new step
-                self.target = (msg.step // self.refit_every + 1) * self.refit_every
+        admission = self.learner.observe_mentor(msg.step, msg.state, msg.episode_start)
+        previous = admission.previous
+        if previous is not None and self.evaluation is not None:
+            mdp, actions = self.evaluation.mdp, self.evaluation.mentor.actions
+            self.mentor_reward += float(mdp.rewards[previous, actions[previous]])
+        if admission.accepted and not self.sync and msg.episode_start and \
+                msg.step < self.target - self.refit_every:
+            # a restarted mentor counts from its new step
+            self.target = (msg.step // self.refit_every + 1) * self.refit_every
 
     def experience(self, msg: Experience) -> None:
         if self._hold("observer", msg, msg.action):
             return
-        stream = self.learner.observer_stream
-        previous, joins = stream.last_payload, stream.joins(msg.step, msg.episode_start)
-        accepted = self.learner.observe_observer(msg.step, msg.state, msg.action,
-                                                 msg.episode_start) is None
-        if accepted and joins and self.evaluation is not None:
+        previous = self.learner.observe_observer(msg.step, msg.state, msg.action,
+                                                 msg.episode_start).previous
+        if previous is not None and self.evaluation is not None:
             self.reward += float(self.evaluation.mdp.rewards[previous, msg.action])
 
     def _hold(self, who: str, msg, action: int | None = None) -> bool:

@@ -11,7 +11,7 @@ from imitation_ros.domain.gridmap import flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import restore_checkpoint, save_checkpoint
-from imitation_ros.learning.learner import ImitationLearner
+from imitation_ros.learning.learner import Admission, ImitationLearner
 from imitation_ros.seeding import component_rng
 
 EM_OPTIONS = {"n_iter": 60, "tol": 1e-6, "tau_prior": 1e-3, "pi_prior": 1e-2, "init": "random"}
@@ -99,9 +99,9 @@ def test_restored_stream_joins_and_gaps_like_the_original(mdp, tmp_path):
     restore_checkpoint(restored, path)
     last = original.mentor_stream.last_payload
     for learner in (original, restored):
-        assert learner.observe_mentor(11, last) is None        # joins step 10: a transition
-        assert learner.observe_mentor(11, last) == "repeated_step"
-        assert learner.observe_mentor(15, last) is None        # steps 12-14 lost: a gap
+        assert learner.observe_mentor(11, last) == Admission(previous=last)   # joins step 10
+        assert learner.observe_mentor(11, last) == Admission("repeated_step")
+        assert learner.observe_mentor(15, last) == Admission()   # steps 12-14 lost: a gap
     assert_same_state(original, restored)
     assert restored.stats.n_mentor == 11
     assert (restored.mentor_stream.gaps, restored.mentor_stream.lost_steps) == (1, 3)

@@ -1,5 +1,7 @@
 """EM on the imitation DBN: monotone objective, recovery, factoring, estimator behaviour."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -7,11 +9,16 @@ from imitation_ros.config import ProtocolConfig
 from imitation_ros.control.planning import value_iteration
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, parse_map
-from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.domain.mdp import FlagWorldMDP, LocationFactoring
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.learning.em import ImitationEM
+from imitation_ros.learning.em import ConvergenceMonitor, ImitationEM
 from imitation_ros.learning.evaluation import dynamics_errors, policy_errors
-from imitation_ros.learning.learner import ImitationLearner
+from imitation_ros.learning.learner import (
+    Admission,
+    ImitationLearner,
+    StreamState,
+    StreamTracker,
+)
 from imitation_ros.learning.statistics import TransitionCounts
 
 SMALL_MAP = "S..#\n.#F.\n...G\n"
@@ -152,16 +159,16 @@ def test_learner_forms_no_transition_across_gaps_or_episode_starts():
     learner = ImitationLearner(10, 4, rng=np.random.default_rng(0))
     for step, state, start in [(0, 1, True), (1, 2, False), (3, 4, False), (4, 5, False),
                                (0, 7, True), (1, 8, False)]:
-        assert learner.observe_mentor(step, state, start) is None
+        assert learner.observe_mentor(step, state, start).accepted
     ms, mns, _ = learner.stats.mentor_arrays()
     assert sorted(zip(ms.tolist(), mns.tolist())) == [(1, 2), (4, 5), (7, 8)]
     assert learner.mentor_stream.gaps == 1 and learner.mentor_stream.lost_steps == 1
-    assert learner.observe_mentor(1, 3) == "repeated_step"
-    assert learner.observe_mentor(0, 3) == "backwards_step"
-    assert learner.observe_mentor(2, 99) == "state_out_of_range"
-    assert learner.observe_observer(0, 1, -1, episode_start=True) is None
-    assert learner.observe_observer(1, 2, 7) == "action_out_of_range"
-    assert learner.observe_observer(1, 2, 3) is None
+    assert learner.observe_mentor(1, 3) == Admission("repeated_step")
+    assert learner.observe_mentor(0, 3) == Admission("backwards_step")
+    assert learner.observe_mentor(2, 99) == Admission("state_out_of_range")
+    assert learner.observe_observer(0, 1, -1, episode_start=True) == Admission()
+    assert learner.observe_observer(1, 2, 7) == Admission("action_out_of_range")
+    assert learner.observe_observer(1, 2, 3) == Admission(previous=1)
     assert learner.stats.observer_arrays()[1].tolist() == [3]
     assert learner.rejected["mentor_repeated_step"] == 1
 
@@ -170,6 +177,194 @@ def test_learner_refuses_transitions_the_factoring_forbids():
     mdp = FlagWorldMDP(flagworld())
     learner = ImitationLearner(mdp.n_states, 4, factoring=mdp.factoring())
     start = mdp.start_state
-    assert learner.observe_mentor(0, start, True) is None
+    assert learner.observe_mentor(0, start, True) == Admission()
     # a flag bit appearing away from its flag's cell is impossible
-    assert learner.observe_mentor(1, start + 0b010) == "impossible_transition"
+    assert learner.observe_mentor(1, start + 0b010) == Admission("impossible_transition")
+
+
+def test_monitor_counts_iterations_after_the_initial_objective():
+    monitor = ConvergenceMonitor(tol=1e-3, n_iter=10)
+    monitor.report(-10.0)                       # the initial parameters: no iteration yet
+    assert (monitor.iter, monitor.converged, monitor.done) == (0, False, False)
+    monitor.report(-5.0)
+    monitor.report(-4.0)
+    assert (monitor.iter, monitor.converged, monitor.done) == (2, False, False)
+    monitor.report(-4.0)                        # no improvement: converged before n_iter
+    assert (monitor.iter, monitor.converged, monitor.done) == (3, True, True)
+    capped = ConvergenceMonitor(tol=0, n_iter=1)
+    capped.report(-10.0)
+    capped.report(-5.0)
+    assert (capped.iter, capped.converged, capped.done) == (1, False, True)
+
+
+@pytest.mark.parametrize("n_iter, tol", [(0, 0), (1, 0), (7, 0), (500, 1e-4)])
+def test_fit_runs_the_iterations_its_monitor_counts(n_iter, tol):
+    mdp = FlagWorldMDP(flagworld())
+    stats, _ = simulate(mdp, 300, 9)
+    model = ImitationEM(mdp.n_states, 4, n_iter=n_iter, tol=tol, random_state=0).fit(stats)
+    assert model.n_iter_ == model.monitor_.iter == len(model.monitor_.history) - 1
+    assert model.converged_ == model.monitor_.converged
+    assert (model.n_iter_ == n_iter) if tol == 0 else (model.n_iter_ < n_iter)
+
+
+def test_em_state_moves_a_fit_to_another_estimator():
+    mdp = FlagWorldMDP(flagworld())
+    stats, _ = simulate(mdp, 500, 10)
+    for factoring in (None, mdp.factoring()):
+        fitted = ImitationEM(mdp.n_states, 4, factoring, random_state=4).fit(stats)
+        state = fitted.to_state()
+        loaded = ImitationEM(mdp.n_states, 4, factoring).load_state(state)
+        assert_same_state(loaded.to_state(), state)
+        assert loaded.score(stats) == fitted.score(stats)
+        np.testing.assert_array_equal(loaded.state_transition_probs([0, 1], [2, 3], [1, 0]),
+                                      fitted.state_transition_probs([0, 1], [2, 3], [1, 0]))
+        assert loaded.monitor_.history == fitted.monitor_.history
+        state.pi[:] = 0.0                       # the state is a copy, not the fit itself
+        assert fitted.pi_.sum() == pytest.approx(mdp.n_states)
+
+
+def assert_same_state(a, b):
+    """Two states (dataclasses of arrays, plain values and nested states) are identical."""
+    assert type(a) is type(b)
+    for name, value in vars(a).items():
+        other = getattr(b, name)
+        if isinstance(value, np.ndarray):
+            np.testing.assert_array_equal(value, other)
+        elif hasattr(value, "__dataclass_fields__") and not isinstance(value, LocationFactoring):
+            assert_same_state(value, other)
+        elif isinstance(value, dict) and any(isinstance(v, np.ndarray) for v in value.values()):
+            assert value.keys() == other.keys()
+            for key in value:
+                np.testing.assert_array_equal(value[key], other[key])
+        else:
+            assert value == other, name
+
+
+@pytest.mark.parametrize("change, problem", [
+    ({"pi": np.full((3, 4), 0.25)}, "policy"),
+    ({"n_iter": 1}, "iteration count"),
+    ({"converged": False}, "convergence"),
+    ({"history": ()}, "history"),
+])
+def test_em_state_that_does_not_fit_is_refused_and_changes_nothing(change, problem):
+    mdp = FlagWorldMDP(flagworld())
+    stats, _ = simulate(mdp, 200, 11)
+    state = ImitationEM(mdp.n_states, 4, tol=1e-4, random_state=5).fit(stats).to_state()
+    assert state.converged and state.n_iter > 1
+    target = ImitationEM(mdp.n_states, 4, tol=1e-4).fit(TransitionCounts(mdp.n_states, 4))
+    before = target.to_state()
+    with pytest.raises(ValueError, match=problem):
+        target.load_state(dataclasses.replace(state, **change))
+    assert_same_state(target.to_state(), before)
+
+
+def test_bad_dynamics_in_an_em_state_are_refused():
+    mdp = FlagWorldMDP(flagworld())
+    state = ImitationEM(mdp.n_states, 4).fit(TransitionCounts(mdp.n_states, 4)).to_state()
+    model = ImitationEM(mdp.n_states, 4, factoring=mdp.factoring())
+    with pytest.raises(ValueError, match="dynamics must be"):   # over states, not locations
+        model.load_state(state)
+    tau = state.tau
+    unsorted = dataclasses.replace(tau, keys=np.array([5, 3]), values=np.array([0.5, 0.5]))
+    with pytest.raises(ValueError, match="keys are malformed"):
+        ImitationEM(mdp.n_states, 4).load_state(dataclasses.replace(state, tau=unsorted))
+
+
+def learner_with_data(mdp, factoring, seed=0):
+    """A learner fed 150 steps of a mentor and a random observer (with a gap and a rejection),
+    and the two environments, to go on from."""
+    learner = ImitationLearner(mdp.n_states, 4, factoring=factoring,
+                               rng=np.random.default_rng(seed), n_iter=40)
+    policy = value_iteration(mdp)[2]
+    rng = np.random.default_rng(12)
+    mentor, observer = GridEnvironment(mdp, rng), GridEnvironment(mdp, rng)
+    learner.observe_mentor(0, mentor.state, True)
+    learner.observe_observer(0, observer.state, -1, True)
+    for t in range(1, 150):
+        learner.observe_mentor(t, mentor.step(int(policy[mentor.state]))[0])
+        action = int(rng.integers(4))
+        learner.observe_observer(t + (t > 100), observer.step(action)[0], action)  # one gap
+    learner.observe_mentor(3, 0)                # a rejection
+    return learner, mentor, observer
+
+
+@pytest.mark.parametrize("factored", [False, True])
+def test_learner_state_round_trip_continues_with_identical_fits(factored):
+    mdp = FlagWorldMDP(flagworld())
+    factoring = mdp.factoring() if factored else None
+    original, mentor, _ = learner_with_data(mdp, factoring)
+    original.fit()
+    state = original.to_state()
+    restored = ImitationLearner(mdp.n_states, 4, factoring=factoring,
+                                rng=np.random.default_rng(99), n_iter=40)
+    restored.load_state(state)
+    assert_same_state(restored.to_state(), state)
+    assert restored.rejected == original.rejected and restored.fits == 1
+    for learner in (original, restored):       # the same next message, the same next fit
+        learner.observe_mentor(150, mentor.state)
+        learner.fit()
+    assert_same_state(untimed(restored.to_state()), untimed(original.to_state()))
+    assert restored.model.monitor_.history == original.model.monitor_.history
+    # the state was a copy: it still holds what the learner knew then
+    assert state.fits == 1
+    assert TransitionCounts.from_arrays(state.counts).n_mentor == original.stats.n_mentor - 1
+
+
+def untimed(state):
+    """``state`` but for how long its fit took."""
+    return dataclasses.replace(state, model=dataclasses.replace(state.model, fit_seconds=0.0))
+
+
+@pytest.mark.parametrize("change, problem", [
+    (lambda s: {"settings": {**s.settings, "em.n_iter": 41}}, "other settings"),
+    (lambda s: {"counts": {**s.counts, "shape": np.array([3, 4])}}, "counts"),
+    (lambda s: {"mentor_stream": dataclasses.replace(s.mentor_stream, last_payload=None)},
+     "mentor stream state is inconsistent"),
+    (lambda s: {"observer_stream": dataclasses.replace(s.observer_stream, gaps=-1)},
+     "observer stream state is out of range"),
+    (lambda s: {"rng": {**s.rng, "bit_generator": "MT19937"}}, "random stream"),
+    (lambda s: {"model": dataclasses.replace(s.model, n_iter=s.model.n_iter + 1)},
+     "iteration count"),
+    (lambda s: {"rejected": {"mentor_repeated_step": -1}}, "rejection counters"),
+    (lambda s: {"fits": 1.5}, "fit count"),
+])
+def test_learner_state_that_does_not_fit_is_refused_and_changes_nothing(change, problem):
+    mdp = FlagWorldMDP(flagworld())
+    state = learner_with_data(mdp, None, seed=1)[0].to_state()
+    target = learner_with_data(mdp, None, seed=2)[0]
+    before = target.to_state()
+    with pytest.raises(ValueError, match=problem):
+        target.load_state(dataclasses.replace(state, **change(state)))
+    assert_same_state(target.to_state(), before)
+
+
+def test_admissions_tell_rejections_starts_transitions_and_gaps_apart():
+    learner = ImitationLearner(10, 4, rng=np.random.default_rng(0))
+    start = learner.observe_mentor(0, 1, True)
+    joined = learner.observe_mentor(1, 2)
+    gap = learner.observe_mentor(3, 4)
+    repeat = learner.observe_mentor(3, 5)
+    assert (start, joined, gap) == (Admission(), Admission(previous=1), Admission())
+    assert start.accepted and joined.accepted and gap.accepted
+    assert repeat == Admission("repeated_step") and not repeat.accepted
+    assert repeat.previous is None
+    assert learner.observe_observer(0, 3, -1, True) == Admission()
+    assert learner.observe_observer(1, 6, 2) == Admission(previous=3)
+    assert learner.observe_observer(2, 6, 9) == Admission("action_out_of_range")
+
+
+def test_stream_state_round_trip_and_refusals():
+    tracker = StreamTracker()
+    for step, start in ((0, True), (1, False), (4, False)):
+        tracker.push(step, start, step + 10)
+    state = tracker.to_state()
+    assert state == StreamState(4, 14, 1, 2, 1)
+    assert vars(StreamTracker.from_state(state, 15, "mentor")) == vars(tracker)
+    fresh = StreamTracker()
+    assert vars(StreamTracker.from_state(fresh.to_state(), 15, "mentor")) == vars(fresh)
+    for bad, problem in ((StreamState(4, None, 1, 2, 1), "inconsistent"),
+                         (StreamState(4, 15, 1, 2, 1), "out of range"),
+                         (StreamState(-2, 3, 1, 2, 1), "out of range"),
+                         (StreamState(4, 14, 1, -2, 1), "out of range")):
+        with pytest.raises(ValueError, match=f"observer stream state is {problem}"):
+            StreamTracker.from_state(bad, 15, "observer")

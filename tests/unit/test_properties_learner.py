@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.learning.learner import ImitationLearner
+from imitation_ros.learning.learner import Admission, ImitationLearner
 
 PROPERTY = settings(max_examples=150, deadline=None)
 FACTORED_MDP = FlagWorldMDP(flagworld())
@@ -46,20 +46,23 @@ class ReferenceStream:
         return None
 
     def feed(self, step, start, state, action=None):
+        """The admission the learner must return for this message."""
         reason = self.reason(step, start, state)
         if reason is not None:
             self.rejected[f"{self.who}_{reason}"] += 1
-            return reason
+            return Admission(reason)
+        previous = None
         if start or self.last is None:
             self.episodes += 1
         elif step == self.last[0] + 1:
-            key = (self.last[1], state) if action is None else (self.last[1], action, state)
+            previous = self.last[1]
+            key = (previous, state) if action is None else (previous, action, state)
             self.transitions[key] += 1
         else:
             self.gaps += 1
             self.lost_steps += step - self.last[0] - 1
         self.last = (step, state)
-        return None
+        return Admission(previous=previous)
 
 
 def events(n_states, n_actions):
@@ -83,7 +86,8 @@ def run(learner, possible, stream_events):
         if who == "mentor":
             assert learner.observe_mentor(step, state, start) == mentor.feed(step, start, state)
         elif not start and not 0 <= action < learner.n_actions:
-            assert learner.observe_observer(step, state, action, start) == "action_out_of_range"
+            assert learner.observe_observer(step, state, action, start) == \
+                Admission("action_out_of_range")
             rejected_actions += 1
         else:
             expected = observer.feed(step, start, state, None if start else action)
