@@ -10,8 +10,15 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
 
 from support.ros_support import NodeProcesses
+
+# property tests draw new examples every run, except in CI (CI set), where a failure must be one
+# every rerun sees; "seeds" is for runs under an explicit --hypothesis-seed, CI or not
+settings.register_profile("ci", derandomize=True, deadline=None)
+settings.register_profile("seeds", derandomize=False, deadline=None)
+settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 80))
