@@ -9,6 +9,7 @@ import os
 from pathlib import Path
 
 from imitation_ros import settings
+from imitation_ros.errors import UserError
 
 
 def positive_int(text: str) -> int:
@@ -31,5 +32,46 @@ def add_batch_arguments(parser: argparse.ArgumentParser, name: str) -> None:
     ``name``.png."""
     parser.add_argument("--out", type=Path, default=Path(f"results/{name}"),
                         help=f"output directory for results.json and {name}.png")
+    parser.add_argument("--force", action="store_true",
+                        help=f"overwrite the results.json and {name}.png already in --out")
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1,
                         help="worker processes (default: all cores)")
+
+
+def batch_outputs(name: str) -> tuple[str, ...]:
+    """The files a batch experiment ``name`` writes in its --out directory."""
+    return ("results.json", f"{name}.png")
+
+
+def check_output_file(path: Path, force: bool) -> None:
+    """Refuse, before any work is done, an --out file that is a directory, exists already
+    (unless ``force``) or cannot be made."""
+    if path.is_dir():
+        raise UserError(f"--out {path} is a directory: give the file to write")
+    if path.exists() and not force:
+        raise UserError(f"--out {path} exists already (--force overwrites it)")
+    _check_creatable(path, path.parent)
+
+
+def check_output_directory(path: Path, names: tuple[str, ...], force: bool) -> None:
+    """Refuse, before any work is done, an --out directory that is not one, already holds one
+    of the files ``names`` (unless ``force``) or cannot be made."""
+    if path.exists() and not path.is_dir():
+        raise UserError(f"--out {path} is not a directory")
+    there = [name for name in names if (path / name).exists()]
+    if there and not force:
+        raise UserError(f"--out {path} holds {' and '.join(there)} already (--force "
+                        "overwrites)")
+    _check_creatable(path, path)
+
+
+def _check_creatable(path: Path, directory: Path) -> None:
+    """The ``directory`` of the output ``path`` exists or can be made: its nearest existing
+    ancestor is a directory this process may write in."""
+    ancestor = directory
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise UserError(f"--out {path}: {ancestor} is not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise UserError(f"--out {path}: cannot write in {ancestor} (permission denied)")

@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from imitation_ros.errors import UserError
+
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bag", type=Path, help="a rosbag2 directory or a bare .mcap file")
@@ -18,6 +20,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from imitation_ros.bags.repair import default_output, repair
+    if args.out is not None and not args.out.parent.is_dir():
+        # (the repaired bag is staged beside its destination, then moved there)
+        raise UserError(f"--out {args.out}: there is no directory {args.out.parent}")
     reports = repair(args.bag, args.out, in_place=args.in_place)
     for report in reports:
         print(report.summary())

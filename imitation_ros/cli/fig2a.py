@@ -6,7 +6,13 @@ from __future__ import annotations
 import argparse
 
 from imitation_ros import settings
-from imitation_ros.cli.arguments import add_batch_arguments, add_world_arguments, positive_int
+from imitation_ros.cli.arguments import (
+    add_batch_arguments,
+    add_world_arguments,
+    batch_outputs,
+    check_output_directory,
+    positive_int,
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -21,5 +27,6 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
+    check_output_directory(args.out, batch_outputs("fig2a"), args.force)
     from imitation_ros.experiments.fig2a import main
     return main(args)

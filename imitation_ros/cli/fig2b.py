@@ -5,7 +5,13 @@ from __future__ import annotations
 
 import argparse
 
-from imitation_ros.cli.arguments import add_batch_arguments, add_world_arguments, positive_int
+from imitation_ros.cli.arguments import (
+    add_batch_arguments,
+    add_world_arguments,
+    batch_outputs,
+    check_output_directory,
+    positive_int,
+)
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -29,5 +35,6 @@ def _method_list(text: str) -> tuple[str, ...]:
 
 
 def run(args) -> int:
+    check_output_directory(args.out, batch_outputs("fig2b"), args.force)
     from imitation_ros.experiments.fig2b import main
     return main(args)

@@ -24,6 +24,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-bag", action="store_true", help="run without the recorder")
     parser.add_argument("--timeout", type=float,
                         help="give up after this many seconds (default: generous for the run)")
+    parser.epilog = ("SIGINT (Ctrl-C), SIGTERM and SIGHUP stop every node in order and keep the "
+                     "closed bag. Exit status: 0 for a run that reached t_max, 2 for a bad "
+                     "argument, file or run, 128 + N for a run signal N ended early (130 for "
+                     "Ctrl-C).")
 
 
 def run(args) -> int:

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from imitation_ros import settings
+from imitation_ros.cli.arguments import check_output_file
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -21,11 +22,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--namespace", default="",
                         help="namespace of the streams when the bag holds several")
     parser.add_argument("--out", type=Path, help="write the estimates to this JSON file")
+    parser.add_argument("--force", action="store_true", help="overwrite the --out file")
 
 
 def run(args) -> int:
     from imitation_ros.bags import BagReader
     from imitation_ros.bags.refit import describe, recorded_config, refit
+    if args.out:
+        check_output_file(args.out, args.force)
     reader = BagReader(args.bag)      # a bad bag is a BagError, a UserError: one line, exit 2
     config = recorded_config(reader)
     models = (["unfactored", "factored"] if args.model == "both" else

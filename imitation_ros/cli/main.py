@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import signal
 import sys
 
 from imitation_ros.errors import UserError
@@ -65,13 +67,26 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the command ``argv`` names; a user error, a file the system cannot read or write
+    and an interrupt are one line on stderr and a non-zero exit code, a reader that closes the
+    output early (``| head``) ends the command without a word."""
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(argv).parse_args(argv)
     try:
-        return int(_module(args._module).run(args) or 0)
+        code = int(_module(args._module).run(args) or 0)
+        sys.stdout.flush()          # (a closed pipe shows here, not as the interpreter exits)
+        return code
     except UserError as exc:
         print(f"imitation-ros: error: {exc}", file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # what is still buffered has nowhere to go: drop it instead of failing at exit again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
+    except OSError as exc:
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"imitation-ros: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("imitation-ros: interrupted", file=sys.stderr)
         return 130

@@ -8,6 +8,10 @@ A map is a rectangle of characters, one row per line::
 
 Blank lines at the end and trailing ``\\r`` are ignored; anything else that is not a rectangle of
 these characters is an error that names its line and column (1-based).
+
+A map has ``open cells x 2**flags`` states (:mod:`imitation_ros.domain.mdp`), and everything built
+on it grows with that number: a map with more than ``max_states`` (:data:`MAX_STATES` unless the
+caller passes another limit) is refused before any of it is allocated.
 """
 
 from __future__ import annotations
@@ -27,6 +31,9 @@ MAP_CHARACTERS = (WALL, FREE, START, GOAL, FLAG)
 #: Row and column offsets of the actions N, E, S, W, in that order (row 0 is the top).
 ACTION_NAMES = ("N", "E", "S", "W")
 ACTION_OFFSETS = ((-1, 0), (0, 1), (1, 0), (0, -1))
+#: The most states a map may have unless the caller of :func:`parse_map` or :func:`load_map`
+#: allows more: the MDP of 2,000,000 states takes 1.2 GB to build, and the learner more.
+MAX_STATES = 2_000_000
 
 
 class MapError(UserError, ValueError):
@@ -88,13 +95,16 @@ class GridMap:
         return cell
 
 
-def parse_map(text: str, source: str = "<map>", name: str | None = None) -> GridMap:
-    """Parse and validate map text; raise :class:`MapError` naming the line and column."""
+def parse_map(text: str, source: str = "<map>", name: str | None = None,
+              max_states: int = MAX_STATES) -> GridMap:
+    """Parse and validate map text; raise :class:`MapError` naming the line and column, or the
+    size of a map with more than ``max_states`` states."""
     lines = [line.rstrip("\r") for line in text.split("\n")]
     while lines and lines[-1].strip() == "":
         lines.pop()
     if not lines:
         raise MapError("the map is empty", source)
+    _check_size(lines, source, max_states)
     width = len(lines[0])
     if width == 0:
         raise MapError("the first row is empty", source, 1, 1)
@@ -133,6 +143,19 @@ def parse_map(text: str, source: str = "<map>", name: str | None = None) -> Grid
     return grid
 
 
+def _check_size(lines: list[str], source: str, max_states: int) -> None:
+    """Refuse a map of more than ``max_states`` states, counted before the map is checked cell
+    by cell (that check, too, takes time and memory in proportion to the map)."""
+    flags = sum(line.count(FLAG) for line in lines)
+    cells = sum(len(line) - line.count(WALL) for line in lines)
+    # 2**flags alone exceeds the limit past its bit length: no need to build a huge number
+    if flags >= max_states.bit_length() or cells << flags > max_states:
+        states = f"{cells << flags:,}" if flags < 64 else f"{cells:,} x 2^{flags}"
+        raise MapError(f"the map is too large: {cells:,} open cells and {flags} flags make "
+                       f"{states} states (open cells x 2^flags), more than the limit of "
+                       f"{max_states:,}", source)
+
+
 def _reachable(grid: GridMap, origin: tuple[int, int]) -> set[tuple[int, int]]:
     seen = {origin}
     queue = collections.deque([origin])
@@ -146,14 +169,18 @@ def _reachable(grid: GridMap, origin: tuple[int, int]) -> set[tuple[int, int]]:
     return seen
 
 
-def load_map(path: str | Path) -> GridMap:
-    """Read a map file; a missing or unreadable file is a :class:`MapError` too."""
+def load_map(path: str | Path, max_states: int = MAX_STATES) -> GridMap:
+    """Read a map file (see :func:`parse_map`); a missing, unreadable or non-UTF-8 file is a
+    :class:`MapError` too."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise MapError(f"cannot read the map file: {exc.strerror or exc}", str(path)) from None
-    return parse_map(text, source=str(path), name=path.stem)
+    except UnicodeDecodeError as exc:
+        raise MapError(f"cannot read the map file: not UTF-8 text (byte "
+                       f"0x{exc.object[exc.start]:02x} at offset {exc.start})", str(path)) from None
+    return parse_map(text, source=str(path), name=path.stem, max_states=max_states)
 
 
 def builtin_map_path(name: str = "flagworld") -> Path:

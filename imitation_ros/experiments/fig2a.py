@@ -129,7 +129,9 @@ def summary_table(results: dict) -> str:
             def m(name):
                 value = entry[name]["mean"][i]
                 return float("nan") if value is None else value
-            ratio = m("value_start") / results["mentor_value_start"]
+            # (a map without flags has no reward: the mentor's value is 0 too)
+            mentor = results["mentor_value_start"]
+            ratio = m("value_start") / mentor if mentor else float("nan")
             lines.append(f"{model:<11} {T[i]:>5} {m('pi_error'):>7.3f}"
                          f" {m('pi_error_visited'):>7.3f} {m('tau_error'):>7.3f}"
                          f" {m('tau_error_visited'):>7.3f}"

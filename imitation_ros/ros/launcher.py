@@ -6,6 +6,20 @@ with SIGINT in order (simulators, learner, recorder: the bag gets the learner's 
 checks their exit codes, and leaves in the bag directory, beside metadata.yaml and the .mcap:
 run.json (the run's settings), params.yaml (the nodes' parameters) and learning_curve.png.
 
+Signals: SIGINT, SIGTERM and SIGHUP end the run early. The launcher then stops every node still
+running in the same order (a terminal's Ctrl-C reaches the whole process group, so the nodes may
+be stopping already: a node that exits 0 stopped cleanly), waits for each (SIGKILL after
+STOP_TIMEOUT; further signals meanwhile are ignored, the stop being bounded), keeps what the run
+made (the closed bag with run.json, params.yaml and the curve so far), prints the summary so far
+and exits 128 + the signal's number (130, 143, 129): a run that stopped short of t_max is never
+reported as a success. Any other way out of the run also stops the nodes in order.
+
+Nothing read from the topics is trusted (anyone on the domain may publish there): the monitor
+leaves out, and the summary counts, statuses that are not the learner's, lack a number the
+summary reads, have T beyond t_max or do not follow the last one kept, and estimates that break
+the topic contract. (A status forged with every value plausible cannot be told apart: DDS names
+no publisher without SROS 2.)
+
 DDS stays on this machine unless ROS_AUTOMATIC_DISCOVERY_RANGE is set otherwise; ROS_DOMAIN_ID
 is passed on. rclpy is imported only when the command runs.
 """
@@ -17,6 +31,7 @@ import signal
 import subprocess
 import tempfile
 import time
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -25,18 +40,42 @@ from tqdm import tqdm
 
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import load_map
+from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
+from imitation_ros.learning.evaluation import METRIC_FIELDS
 from imitation_ros.ros import system
 
 STOP_TIMEOUT = 20.0
 CURVE_FILE = "learning_curve.png"
 #: The run's settings, beside the bag.
 RUN_FILE = "run.json"
+#: The signals that end a run early.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+#: The name of the learner's statuses (its node's full name: a run has no namespace).
+LEARNER = "/em_learner"
+#: The values of a status the learning curve and the summary read, besides fit and T.
+STATUS_NUMBERS = (*METRIC_FIELDS, "value_start_mentor", "rejected", "mentor_lost_steps",
+                  "observer_lost_steps")
+
+
+@dataclass
+class Outcome:
+    """What a run of the nodes gave: the statuses kept, the seconds of start-up (until the first
+    status), of the run and of the shutdown, what the monitor left out (in words), the signal
+    that ended the run early (None if it reached t_max) and the nodes' exit codes."""
+
+    fits: list[dict]
+    timing: dict[str, float]
+    ignored: str
+    signal: int | None
+    codes: dict[str, int]
 
 
 def launch(args) -> int:
-    """Run the system with the settings of ``imitation-ros launch``'s flags."""
+    """Run the system with the settings of ``imitation-ros launch``'s flags; the exit code is 0
+    for a run that reached t_max, 128 + the signal's number for one a signal ended early."""
     config = _protocol_config(args)
+    mdp = config.mdp()
     map_file = str(args.map_file.resolve()) if args.map_file else ""
     run_config = RunConfig(config, model=args.model, mode=args.mode, rate=args.rate,
                            map_file=map_file)
@@ -49,21 +88,45 @@ def launch(args) -> int:
     env = os.environ.copy()
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-    with tempfile.TemporaryDirectory(prefix="imitation-launch-") as tmp:
+    with StopSignals() as signals, tempfile.TemporaryDirectory(prefix="imitation-launch-") as tmp:
         params = node_parameters(run_config, bag)
         params_path = Path(tmp) / "params.yaml"
         params_path.write_text(yaml.safe_dump(params, sort_keys=False))
-        fits, timing = run_nodes(run_config, params_path, bag, Path(tmp), timeout, env)
+        outcome = run_nodes(run_config, mdp, params_path, bag, Path(tmp), timeout, env, signals)
+        # (the recorder makes the bag directory: a run stopped before it started has none)
+        bag = bag if bag is not None and bag.is_dir() else None
         if bag is not None:
             (bag / RUN_FILE).write_text(run_config.to_json())
             (bag / "params.yaml").write_text(params_path.read_text())
-    results = curve_results(run_config, fits)
+    code = 0 if outcome.signal is None else 128 + outcome.signal
+    if not outcome.fits:
+        print(interruption(run_config, outcome) + (f"\nbag: {bag}" if bag else ""))
+        return code
+    results = curve_results(run_config, mdp, outcome.fits)
     if bag is not None:
         from imitation_ros.experiments.plots import plot_fig2a
         plot_fig2a(results, bag / CURVE_FILE, title=f"ROS run {bag.name}: {args.mode} mode, "
                                                     f"{args.model}, seed {args.seed}")
-    print(summary(run_config, results, fits[-1], timing, bag))
-    return 0
+    print(summary(run_config, results, outcome, bag))
+    return code
+
+
+class StopSignals:
+    """Within the ``with`` block, :data:`STOP_SIGNALS` only set ``received`` (to the first
+    one's number), for the run loop to see; the handlers before are restored after it."""
+
+    def __enter__(self) -> "StopSignals":
+        self.received: int | None = None
+        self._before = {sig: signal.signal(sig, self._handle) for sig in STOP_SIGNALS}
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.received is None:
+            self.received = signum
+
+    def __exit__(self, *exc_info) -> None:
+        for sig, handler in self._before.items():
+            signal.signal(sig, handler)
 
 
 def _protocol_config(args) -> ProtocolConfig:
@@ -87,65 +150,89 @@ def node_parameters(run_config: RunConfig, bag: Path | None) -> dict:
     return blocks
 
 
-def run_nodes(run_config: RunConfig, params_path: Path, bag: Path | None, logs: Path,
-               timeout: float, env: dict) -> tuple[list[dict], dict[str, float]]:
-    """Run the nodes to T = t_max; the learner's fits and the seconds of start-up (until the
-    first estimate), the run itself and the shutdown."""
+def status_check(t_max: int):
+    """The launcher's :data:`~imitation_ros.ros.monitor.Acceptance`: a status is kept if it is
+    the learner's, has every number the summary reads, T at most t_max, and comes after the last
+    one kept ((T, fit) grows: a replay or a stale status is left out, and a forged fit number
+    cannot hold back the learner's next statuses)."""
+
+    def accept(status: dict, last: dict | None) -> str | None:
+        if status["name"] != LEARNER:
+            return f"not from {LEARNER}"
+        for key in STATUS_NUMBERS:
+            if not isinstance(status.get(key), (int, float)):
+                return f"{key} missing or not a number"
+        if status["T"] > t_max:
+            return "T beyond t_max"
+        if last is not None and (status["T"], status["fit"]) <= (last["T"], last["fit"]):
+            return "not after the last status"
+        return None
+
+    return accept
+
+
+def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: Path | None,
+              logs: Path, timeout: float, env: dict, signals: StopSignals) -> Outcome:
+    """Run the nodes to T = t_max, or until one of ``signals`` arrives, then stop them."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     from imitation_ros.ros.monitor import RunMonitor, spin_until
 
+    t_max = run_config.protocol.t_max
     context = rclpy.Context()
-    rclpy.init(context=context)
-    monitor = RunMonitor(context=context)
+    # (rclpy's own handlers would take SIGINT from StopSignals)
+    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
+    monitor = RunMonitor(context=context, accept=status_check(t_max),
+                         policy_shape=(mdp.n_states, mdp.n_actions))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(monitor)
     procs: dict[str, subprocess.Popen] = {}
     clock = {"launched": time.perf_counter()}
     try:
         for name in system.NODES:
-            if name == "recorder" and bag is None:
+            if (name == "recorder" and bag is None) or signals.received is not None:
                 continue
             with open(logs / f"{name}.log", "w") as log:
                 procs[name] = subprocess.Popen(system.node_command(name, "--params-file",
                                                                    str(params_path)), env=env,
                                                stdin=subprocess.DEVNULL, stdout=log, stderr=log)
-        t_max = run_config.protocol.t_max
-        alive = lambda: all(p.poll() is None for p in procs.values())  # noqa: E731
+
+        def running() -> bool:
+            return signals.received is None and all(p.poll() is None for p in procs.values())
+
         with tqdm(total=t_max, desc=f"{run_config.mode} run", unit="step") as bar:
             def progressed() -> bool:
                 if monitor.fits and "first" not in clock:
                     clock["first"] = time.perf_counter()
                 bar.update(max(monitor.last_T, 0) - bar.n)
                 return monitor.last_T >= t_max
-            finished = spin_until(executor, progressed, timeout, alive)
-        if not finished:
-            _stop(procs)
-            failed = [n for n, p in procs.items() if p.poll() not in (0, None)]
-            why = f"{', '.join(failed)} failed" if failed else f"no result within {timeout:.0f} s"
-            raise UserError(f"the run stopped early: {why}\n{_logs(logs, procs)}")
+            finished = spin_until(executor, progressed, timeout, running)
         clock["finished"] = time.perf_counter()
         codes = _stop(procs)
+        if not finished and signals.received is None:
+            failed = [n for n, code in codes.items() if code != 0]
+            why = f"{', '.join(failed)} failed" if failed else f"no result within {timeout:.0f} s"
+            raise UserError(f"the run stopped early: {why}\n{_logs(logs, procs)}")
         bad = {name: code for name, code in codes.items() if code != 0}
-        if bad:
+        if finished and bad:
             raise UserError(f"nodes exited with errors {bad}\n{_logs(logs, procs)}")
-        timing = {"startup": clock["first"] - clock["launched"],
-                  "run": clock["finished"] - clock["first"],
+        first = clock.get("first", clock["finished"])
+        timing = {"startup": first - clock["launched"], "run": clock["finished"] - first,
                   "shutdown": time.perf_counter() - clock["finished"]}
-        return monitor.fits, timing
+        return Outcome(monitor.fits, timing, monitor.describe_ignored(),
+                       None if finished else signals.received, codes)
     finally:
-        for proc in procs.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        _stop(procs)        # (after an error above: in order all the same, so the bag closes)
         executor.shutdown()
         monitor.destroy_node()
         rclpy.shutdown(context=context)
 
 
 def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
-    """SIGINT in reverse start order, each group waited for before the next."""
+    """SIGINT in reverse start order to the nodes still running, each group waited for before
+    the next (SIGKILL after STOP_TIMEOUT); every node's exit code."""
     codes = {}
     for group in system.STOP_GROUPS:
         group = [name for name in group if name in procs]
@@ -162,29 +249,44 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
 
 
 def _logs(logs: Path, procs) -> str:
-    return "\n".join(f"--- {name}:\n{(logs / f'{name}.log').read_text()[-1500:]}"
+    return "\n".join(f"--- {name}:\n"
+                     f"{(logs / f'{name}.log').read_text(errors='replace')[-1500:]}"
                      for name in procs)
 
 
-def curve_results(run_config: RunConfig, fits: list[dict]) -> dict:
+def curve_results(run_config: RunConfig, mdp: FlagWorldMDP, fits: list[dict]) -> dict:
     """The run's learning curve in the results.json form of `experiment fig2a` (one run)."""
     from imitation_ros.control.mentor import Mentor
     from imitation_ros.experiments.fig2a import collect_results
     from imitation_ros.learning.evaluation import metrics_from_values
 
     config = run_config.protocol
-    mdp = config.mdp()
     curve = [metrics_from_values(values) for values in fits]
     return collect_results(config, mdp, Mentor.solve(mdp, config.value_tol),
                            {run_config.model: [curve]})
 
 
-def summary(run_config: RunConfig, results: dict, last: dict, timing: dict[str, float],
-            bag: Path | None) -> str:
-    """The curve at a few T, then the final errors, reward and V(start) against the mentor's."""
+def interruption(run_config: RunConfig, outcome: Outcome) -> str:
+    """The line saying which signal ended the run where, and how the nodes stopped."""
+    reached = (f"at T={outcome.fits[-1]['T']} of {run_config.protocol.t_max}" if outcome.fits
+               else "before the learner's first estimate")
+    unclean = [f"{name} ({_exit(code)})" for name, code in outcome.codes.items() if code != 0]
+    stopped = ("not every node stopped cleanly: " + ", ".join(unclean) if unclean
+               else "every node stopped cleanly" if outcome.codes else "no node had started")
+    return f"interrupted by {signal.Signals(outcome.signal).name} {reached}; {stopped}"
+
+
+def _exit(code: int) -> str:
+    return f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit {code}"
+
+
+def summary(run_config: RunConfig, results: dict, outcome: Outcome, bag: Path | None) -> str:
+    """The curve at a few T, then the final errors, reward and V(start) against the mentor's,
+    the timing, what the monitor ignored and, for a run a signal ended, where it ended."""
     from imitation_ros.experiments.fig2a import summary_table
 
-    t_max = run_config.protocol.t_max
+    last, timing = outcome.fits[-1], outcome.timing
+    pace = f"{last['T'] / timing['run']:.0f} steps/s; " if timing["run"] > 0 else ""
     lines = [summary_table(results),
              f"final (T={last['T']}, {last['fit']} fits): pi error {last['pi_error']:.3f} "
              f"(mentor-visited {last['pi_error_visited']:.3f}), tau error "
@@ -192,10 +294,14 @@ def summary(run_config: RunConfig, results: dict, last: dict, timing: dict[str, 
              f"reward in the last phase: observer {last['reward']:.0f}, mentor "
              f"{last['mentor_reward']:.0f}; V(start): observer {last['value_start']:.3f}, "
              f"greedy {last['value_start_greedy']:.3f}, mentor {last['value_start_mentor']:.3f}",
-             f"{t_max} steps in {timing['run']:.1f} s ({t_max / timing['run']:.0f} steps/s; "
-             f"start-up {timing['startup']:.1f} s, shutdown {timing['shutdown']:.1f} s), "
+             f"{last['T']} steps in {timing['run']:.1f} s ({pace}start-up "
+             f"{timing['startup']:.1f} s, shutdown {timing['shutdown']:.1f} s), "
              f"{last['rejected']} messages rejected, "
              f"{last['mentor_lost_steps'] + last['observer_lost_steps']} lost"]
+    if outcome.ignored:
+        lines.append(f"ignored by the monitor: {outcome.ignored}")
+    if outcome.signal is not None:
+        lines.append(interruption(run_config, outcome))
     if bag is not None:
         lines.append(f"bag: {bag}  (settings {bag / RUN_FILE}, learning curve {bag / CURVE_FILE})")
     return "\n".join(lines)

@@ -3,8 +3,9 @@
 
 Nodes shut down cleanly on SIGINT and SIGTERM: the signal only sets a flag, the spin loop sees it
 within 0.1 s, the node's ``on_shutdown`` runs (the learner publishes its final estimate) and the
-process exits 0 without a traceback. A setting the user got wrong exits 2 with a one-line message;
-anything else is a real failure (traceback, exit 1).
+process exits 0 without a traceback; more of these signals after the first change nothing. A
+setting the user got wrong, and a command line rcl refuses (a broken params file, say), exit 2
+with a one-line message; anything else is a real failure (traceback, exit 1).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from rclpy.exceptions import (
     ParameterException,
 )
 from rclpy.experimental import EventsExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -102,7 +104,15 @@ class StopFlag:
 def run_node(node_class, args=None) -> int:
     """The standard main(): build the node, spin until a stop signal (or until the node sets
     ``finished``, as the replayer does at the end of its bag), shut down."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except _rclpy.RCLError as exc:
+        # rcl refuses the command line (a params file that is not YAML, a bad -p rule) or
+        # ROS_DOMAIN_ID; its message ends in the C source locations, of no use to the user
+        reason = re.sub(r",? at \S+:\d+", "", str(exc)).removeprefix("failed to initialize rcl: ")
+        print(f"{node_class.__name__}: error: cannot start: {' '.join(reason.split())}",
+              file=sys.stderr)
+        return 2
     stop = StopFlag()
     node = None
     try:
@@ -113,6 +123,11 @@ def run_node(node_class, args=None) -> int:
         executor.add_node(node)
         while not stop and not getattr(node, "finished", False):
             executor.spin_once(timeout_sec=0.1)
+        # a second signal has nothing left to stop (a terminal's Ctrl-C reaches a launched node
+        # and its launcher, which passes it on), yet it would kill the process once the
+        # interpreter, exiting, has put the default handlers back
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
         node.on_shutdown()
         return 0
     except UserError as exc:

@@ -2,11 +2,14 @@
 traceback, nothing overwritten. Every node and command is run as the user runs it (a process).
 
 Files: truncated, corrupted and wrong-topic bags (for `imitation-ros learn` and the replayer),
-bad maps, corrupt or foreign learner checkpoints, an existing bag directory. Settings: values out
-of range and values of the wrong type for each node.
+bad maps (broken, not UTF-8, too large), corrupt or foreign learner checkpoints, an existing bag
+directory, outputs that exist already or cannot be written, a params file that is not YAML, an
+output pipe nobody reads. Settings: values out of range and values of the wrong type for each
+node and command.
 """
 
 import hashlib
+import os
 import subprocess
 import sys
 
@@ -80,7 +83,8 @@ def bags(tmp_path_factory):
     return variants
 
 
-LEARN = [sys.executable, "-m", "imitation_ros.cli.main", "learn"]
+CLI = [sys.executable, "-m", "imitation_ros.cli.main"]
+LEARN = [*CLI, "learn"]
 
 
 @pytest.mark.parametrize("name,words", [
@@ -91,7 +95,7 @@ LEARN = [sys.executable, "-m", "imitation_ros.cli.main", "learn"]
 def test_learn_refuses_a_bad_bag_and_writes_nothing(bags, tmp_path, name, words):
     out = tmp_path / "estimates.json"
     out.write_text("earlier results\n")
-    proc = run([*LEARN, str(bags[name]), "--out", str(out)])
+    proc = run([*LEARN, str(bags[name]), "--out", str(out), "--force"])
     assert_user_error(proc, *words)
     assert out.read_text() == "earlier results\n"
 
@@ -100,6 +104,126 @@ def test_learn_refuses_a_bad_map(bags, tmp_path):
     bad_map = tmp_path / "bad.map"
     bad_map.write_text("S.X\n..G\n")
     assert_user_error(run([*LEARN, str(bags["good"]), "--map", str(bad_map)]), "bad.map")
+
+
+def test_learn_writes_over_an_existing_output_only_with_force(bags, tmp_path):
+    out = tmp_path / "estimates.json"
+    out.write_text("earlier results\n")
+    assert_user_error(run([*LEARN, str(bags["good"]), "--out", str(out)]), "exists already",
+                      "--force")
+    assert out.read_text() == "earlier results\n"
+    done = run([*LEARN, str(bags["good"]), "--out", str(out), "--force"])
+    assert done.returncode == 0, done.stderr
+    assert '"models"' in out.read_text()
+
+
+@pytest.fixture(scope="module")
+def maps(tmp_path_factory):
+    """Map files no command or node may choke on."""
+    root = tmp_path_factory.mktemp("bad_maps")
+    files = {"latin1": "S.G\n.\xe9.\n".encode("latin-1"),
+             "twenty_flags": ("S" + "F" * 20 + "G\n").encode(),
+             "huge": ("S" + "." * 1999 + "\n" + ("." * 2000 + "\n") * 1998 + "." * 1999 +
+                      "G\n").encode()}
+    for name, content in files.items():
+        (root / f"{name}.map").write_bytes(content)
+    return {name: root / f"{name}.map" for name in files}
+
+
+MAP_ERRORS = {"latin1": ["latin1.map", "not UTF-8 text (byte 0xe9 at offset 5)"],
+              "twenty_flags": ["twenty_flags.map", "too large", "22 open cells and 20 flags",
+                               "23,068,672 states", "limit of 2,000,000"],
+              "huge": ["huge.map", "too large", "4,000,000 open cells and 0 flags",
+                       "limit of 2,000,000"]}
+MAP_COMMANDS = {"launch": ["launch", "--no-bag"],
+                "fig2a": ["experiment", "fig2a", "--runs", "1", "--t-max", "200"],
+                "fig2b": ["experiment", "fig2b", "--runs", "1", "--methods", "uniform"]}
+
+
+@pytest.mark.parametrize("command", MAP_COMMANDS)
+@pytest.mark.parametrize("name", MAP_ERRORS)
+def test_commands_refuse_a_bad_map_up_front(maps, tmp_path, command, name):
+    out = ["--out", str(tmp_path / "out")] if command != "launch" else []
+    proc = run([*CLI, *MAP_COMMANDS[command], "--map", str(maps[name]), *out])
+    assert_user_error(proc, *MAP_ERRORS[name])
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("executable", ["em_learner", "mentor_sim", "observer_agent"])
+@pytest.mark.parametrize("name", MAP_ERRORS)
+def test_nodes_refuse_a_bad_map(maps, executable, name):
+    proc = run(node_command(executable, "-p", f"map_file:={maps[name]}"))
+    assert_user_error(proc, *MAP_ERRORS[name])
+
+
+def test_a_map_without_flags_runs_to_the_end(tmp_path):
+    """No reward anywhere: the mentor's value is 0, the summary's V/V* is undefined, not a
+    division by zero."""
+    flagless = tmp_path / "flagless.map"
+    flagless.write_text("S.G\n")
+    out = tmp_path / "out"
+    done = run([*CLI, "experiment", "fig2a", "--runs", "1", "--t-max", "200", "--workers", "1",
+                "--map", str(flagless), "--out", str(out)])
+    assert done.returncode == 0, done.stderr
+    assert "mentor V(start) = 0.000" in done.stdout and "nan" in done.stdout
+    assert (out / "results.json").is_file()
+
+
+# -- outputs -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("experiment", ["fig2a", "fig2b"])
+def test_experiments_write_over_earlier_results_only_with_force(tmp_path, experiment):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "results.json").write_text("earlier results\n")
+    command = [*CLI, "experiment", experiment, "--runs", "1", "--workers", "1", "--out", str(out),
+               *(["--t-max", "200", "--model", "factored"] if experiment == "fig2a" else
+                 ["--methods", "uniform"])]
+    before = digest(out)
+    assert_user_error(run(command), str(out), "results.json already", "--force")
+    assert digest(out) == before
+    done = run([*command, "--force"])
+    assert done.returncode == 0, done.stderr
+    assert '"config"' in (out / "results.json").read_text()
+
+
+@pytest.mark.parametrize("command,words", [
+    (["learn", "{bag}", "--out", "{tmp}"], ["is a directory"]),
+    (["learn", "{bag}", "--out", "{file}/estimates.json"], ["a_file is not a directory"]),
+    (["experiment", "fig2a", "--runs", "1", "--out", "{file}"], ["a_file is not a directory"]),
+    (["experiment", "fig2b", "--runs", "1", "--out", "{file}"], ["a_file is not a directory"]),
+    (["experiment", "fig2a", "--runs", "1", "--out", "{file}/sub"], ["a_file is not a directory"]),
+    (["bag", "repair", "{bag}", "--out", "{tmp}/missing/dir/repaired"],
+     ["no directory", "missing/dir"]),
+], ids=["learn-dir", "learn-under-file", "fig2a-file", "fig2b-file", "fig2a-under-file",
+        "repair-missing-dir"])
+def test_an_output_that_cannot_be_written_is_refused_up_front(bags, tmp_path, command, words):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a directory\n")
+    fill = {"bag": bags["good"], "tmp": tmp_path, "file": a_file}
+    before = digest(tmp_path)
+    assert_user_error(run([*CLI, *(arg.format(**fill) for arg in command)]), *words)
+    assert digest(tmp_path) == before
+
+
+def test_output_into_a_closed_pipe_ends_quietly(bags):
+    """`imitation-ros bag info BAG | head -1`, with the reader gone before the first write."""
+    reader, writer = os.pipe()
+    os.close(reader)
+    try:
+        proc = subprocess.run([*CLI, "bag", "info", str(bags["good"])], stdout=writer,
+                              stderr=subprocess.PIPE, text=True, timeout=TIMEOUT,
+                              stdin=subprocess.DEVNULL)
+    finally:
+        os.close(writer)
+    assert proc.returncode == 141, proc.stderr      # 128 + SIGPIPE, as if the pipe had killed it
+    assert proc.stderr == ""
+
+
+def test_node_refuses_a_params_file_that_is_not_yaml(tmp_path):
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("/**:\n  ros__parameters: [slip: 0.2\n")
+    proc = run(node_command("mentor_sim", "--params-file", str(broken)))
+    assert_user_error(proc, "cannot start", "params file", "broken.yaml")
 
 
 @pytest.mark.parametrize("name,words", [
@@ -170,6 +294,13 @@ SETTINGS = [
     ("recorder", ["chunk_size:=0"], ["chunk_size"]),
     ("recorder", ["compression:=lz9"], ["compression", "lz9"]),
     ("replayer", ["bag:={bad_map}", "rate:=-1.0"], ["rate", "in [0, 1e+06]"]),
+    ("em_learner", ["value_tol:=0"], ["value_tol", "expected float"]),
+    ("mentor_sim", ["value_tol:=0.0"], ["value_tol", "in [1e-15, 1]", "got 0.0"]),
+    ("mentor_sim", ["mode:=free", "rate:=.nan"], ["rate", "in [0.01, 1e+06]", "got nan"]),
+    ("observer_agent", ["rate:=1e-300"], ["rate", "in [0.01, 1e+06]", "got 1e-300"]),
+    ("recorder", ["discovery_period:=-1"], ["discovery_period", "expected float"]),
+    ("recorder", ["discovery_period:=-1.0"], ["discovery_period", "in [0.01, 3600]"]),
+    ("em_learner", ["tau_prior:=.nan"], ["tau_prior", "in [0, 1e+06]", "got nan"]),
 ]
 
 
@@ -185,3 +316,14 @@ def test_bad_parameter_is_named_in_one_line(executable, args, words, bad_map, tm
     assert_user_error(proc, *words)
     assert not (tmp_path / "bag").exists()
 
+
+
+@pytest.mark.parametrize("command", [["launch"], ["learn", "{bag}"],
+                                     ["experiment", "fig2a", "--runs", "1"],
+                                     ["experiment", "fig2b", "--runs", "1"]],
+                         ids=["launch", "learn", "fig2a", "fig2b"])
+def test_a_negative_seed_is_refused(bags, tmp_path, command):
+    proc = run([*CLI, *(arg.format(bag=bags["good"]) for arg in command), "--seed", "-1",
+                *([] if command[0] in ("launch", "learn") else ["--out", str(tmp_path / "o")])])
+    assert_user_error(proc, "--seed", "seed must be >= 0, got -1")
+    assert not (tmp_path / "o").exists()

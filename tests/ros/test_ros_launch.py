@@ -22,6 +22,7 @@ def test_launch_sync_leaves_bag_config_and_figure(tmp_path):
                           cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
+    assert "ignored by the monitor" not in proc.stdout      # the learner's statuses all pass
     run = RunConfig.from_json((bag / RUN_FILE).read_text())
     assert (run.model, run.mode, run.protocol.seed, run.protocol.t_max) == \
         ("factored", "sync", 2, 400)

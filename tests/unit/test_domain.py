@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from imitation_ros.domain.environment import GridEnvironment
-from imitation_ros.domain.gridmap import MapError, flagworld, load_map, parse_map
+from imitation_ros.domain.gridmap import MAX_STATES, MapError, flagworld, load_map, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 
 N, E, S, W = range(4)
@@ -122,3 +122,34 @@ def test_invalid_maps_name_line_and_column(text, line, column, words):
 def test_missing_map_file_is_a_map_error(tmp_path):
     with pytest.raises(MapError, match="cannot read"):
         load_map(tmp_path / "nope.map")
+
+
+def test_a_map_file_that_is_not_utf8_is_a_map_error(tmp_path):
+    path = tmp_path / "latin1.map"
+    path.write_bytes("S.G\n.\xe9.\n".encode("latin-1"))
+    with pytest.raises(MapError, match=r"latin1.map: cannot read the map file: not UTF-8 text "
+                                       r"\(byte 0xe9 at offset 5\)"):
+        load_map(path)
+
+
+@pytest.mark.parametrize("text, words", [
+    ("S" + "F" * 20 + "G\n", "22 open cells and 20 flags make 23,068,672 states"),
+    ("S" + "F" * 5000 + "G\n", "5,002 open cells and 5000 flags make 5,002 x 2^5000 states"),
+    ("S" + "." * 1499 + "\n" + ("." * 1500 + "\n") * 1498 + "." * 1499 + "G\n",
+     "2,250,000 open cells and 0 flags make 2,250,000 states"),
+])
+def test_a_map_of_more_than_max_states_is_refused_with_its_size(tmp_path, text, words):
+    path = tmp_path / "huge.map"
+    path.write_text(text)
+    with pytest.raises(MapError) as info:
+        load_map(path)
+    assert str(info.value) == f"{path}: the map is too large: {words} (open cells x 2^flags), " \
+                              f"more than the limit of {MAX_STATES:,}"
+
+
+def test_max_states_raises_or_lowers_the_limit():
+    twenty = "S" + "F" * 20 + "G\n"
+    assert parse_map(twenty, max_states=22 << 20).n_flags == 20
+    with pytest.raises(MapError, match="more than the limit of 263"):
+        parse_map(flagworld().text, max_states=263)
+    assert FlagWorldMDP(parse_map(flagworld().text, max_states=264)).n_states == 264

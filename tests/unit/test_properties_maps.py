@@ -1,6 +1,7 @@
 """Property-based tests of map parsing: valid maps round-trip, invalid ones name where they fail."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -57,6 +58,17 @@ def test_state_encoding_round_trips(text):
     np.testing.assert_array_equal(mdp.encode(location, mask), states)
     assert mdp.decode(mdp.start_state) == (mdp.start_location, 0)
     assert mdp.cell_of_state(mdp.encode(mdp.goal_location, mdp.n_masks - 1)) == mdp.grid.goal
+
+
+@PROPERTY
+@given(map_texts(max_side=5, max_flags=3))
+def test_max_states_is_the_exact_bound_on_the_states(text):
+    """A map passes a limit of exactly its MDP's number of states, and not one less."""
+    states = FlagWorldMDP(parse_map(text)).n_states
+    grid = parse_map(text, max_states=states)
+    assert grid.n_locations << grid.n_flags == states
+    with pytest.raises(MapError, match=f"make {states:,} states"):
+        parse_map(text, max_states=states - 1)
 
 
 @PROPERTY
