@@ -1,10 +1,11 @@
 """FlagWorld as a Gymnasium environment, so any Gymnasium agent can run on it.
 
-Importing this module registers ``imitation_ros/FlagWorld-v0``::
+Importing the package registers ``imitation_ros/FlagWorld-v0`` (Gymnasium 1.x style)::
 
     import gymnasium as gym
-    import imitation_ros.domain.gym_env  # noqa: F401  (registers the environment)
+    import imitation_ros
 
+    gym.register_envs(imitation_ros)
     env = gym.make("imitation_ros/FlagWorld-v0")                  # the paper's maze
     env = gym.make("imitation_ros/FlagWorld-v0", map_file="my.map", slip=0.2)
     observation, info = env.reset(seed=0)
@@ -28,13 +29,10 @@ from pathlib import Path
 import gymnasium as gym
 from gymnasium import spaces
 
+from imitation_ros import ENV_ID
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import ACTION_NAMES, flagworld, load_map, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
-
-ENV_ID = "imitation_ros/FlagWorld-v0"
-#: Steps before truncation when made through :func:`gymnasium.make` (overridable there).
-MAX_EPISODE_STEPS = 1000
 
 
 class FlagWorldEnv(gym.Env):
@@ -92,13 +90,4 @@ class FlagWorldEnv(gym.Env):
         return "\n".join("".join(row) for row in rows) + "\n"
 
 
-def register() -> None:
-    """Register :data:`ENV_ID` with Gymnasium (idempotent)."""
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point=f"{__name__}:FlagWorldEnv",
-                     max_episode_steps=MAX_EPISODE_STEPS)
-
-
-register()
-
-__all__ = ["ACTION_NAMES", "ENV_ID", "FlagWorldEnv", "register"]
+__all__ = ["ACTION_NAMES", "ENV_ID", "FlagWorldEnv"]

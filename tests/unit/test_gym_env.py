@@ -86,3 +86,22 @@ def test_render_and_bad_actions():
         env.step(4)
     with pytest.raises(RuntimeError):
         FlagWorldEnv().step(0)
+
+
+@pytest.mark.parametrize("code", [
+    "import gymnasium as gym, imitation_ros\ngym.register_envs(imitation_ros)\n"
+    "env = gym.make('imitation_ros/FlagWorld-v0')",
+    "import gymnasium as gym\n"
+    "env = gym.make('imitation_ros.domain.gym_env:imitation_ros/FlagWorld-v0')",
+    "import gymnasium as gym, imitation_ros\n"
+    "from imitation_ros.domain.gridmap import builtin_map_path\n"
+    "env = gym.make('imitation_ros/FlagWorld-v0', map_file=builtin_map_path())",
+])
+def test_registered_as_gymnasium_packages_register(code):
+    """In a fresh interpreter: importing the package registers the environment (Gymnasium 1.x
+    style), and the ``module:id`` form imports it on demand."""
+    import subprocess
+    import sys
+    done = subprocess.run([sys.executable, "-c", f"{code}\nassert env.observation_space.n == 264"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
