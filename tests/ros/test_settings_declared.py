@@ -79,3 +79,20 @@ def test_overrides_inside_the_range_are_taken():
     got = declared("em_learner", "-p", "em_n_iter:=7", "-p", "model:=factored",
                    "-p", "tau_prior:=0.5")
     assert (got["em_n_iter"][0], got["model"][0], got["tau_prior"][0]) == (7, "factored", 0.5)
+
+
+@pytest.mark.parametrize("namespace", [[], ["-r", "__ns:=/a"], ["-r", "__ns:=/robots/b"]])
+def test_command_line_beats_the_shipped_yaml_in_any_namespace(namespace, tmp_path):
+    """The documented precedence: the shipped YAML's values reach a node in any namespace (a
+    copy with one value changed shows it), and ``-p`` overrides them."""
+    from support import REPO
+    edited = tmp_path / "imitation.yaml"
+    text = (REPO / "config/imitation.yaml").read_text()
+    edited.write_text(text.replace("    em_n_iter: 200\n", "    em_n_iter: 77\n"))
+    got = declared("em_learner", "--params-file", str(edited), *namespace,
+                   "-p", "model:=factored", "-p", "min_subscribers:=0")
+    assert (got["em_n_iter"][0], got["model"][0], got["min_subscribers"][0]) == \
+        (77, "factored", 0)
+    got = declared("mentor_sim", "--params-file", str(REPO / "config/imitation.yaml"),
+                   *namespace, "-p", "t_max:=300")
+    assert got["t_max"][0] == 300
