@@ -95,14 +95,17 @@ def closed_loop(mode: str, t_max: int) -> dict:
     import yaml
 
     from imitation_ros.config import ProtocolConfig, RunConfig
-    from imitation_ros.ros.launcher import node_parameters, run_nodes
+    from imitation_ros.ros.launcher import StopSignals, node_parameters, run_nodes
 
     run_config = RunConfig(ProtocolConfig(t_max=t_max), mode=mode, rate=FREE_RATE)
     with tempfile.TemporaryDirectory(prefix="bench-ros-") as tmp:
         params = Path(tmp) / "params.yaml"
         params.write_text(yaml.safe_dump(node_parameters(run_config, bag=None)))
         started = time.perf_counter()
-        fits, timing = run_nodes(run_config, params, None, Path(tmp), TIMEOUT, os.environ.copy())
+        with StopSignals() as signals:
+            outcome = run_nodes(run_config, run_config.protocol.mdp(), params, None, Path(tmp),
+                                TIMEOUT, os.environ.copy(), signals)
+        fits, timing = outcome.fits, outcome.timing
         wall = time.perf_counter() - started
     last = fits[-1]
     return {"t_max": t_max, "steps_per_s": t_max / timing["run"], "run_s": timing["run"],

@@ -7,11 +7,11 @@ This runs before any test module imports rclpy; every process a test starts inhe
 import os
 import signal
 import time
-from pathlib import Path
 
 import pytest
 from hypothesis import settings
 
+from support.processes import command_line, descendants
 from support.ros_support import NodeProcesses
 
 # property tests draw new examples every run, except in CI (CI set), where a failure must be one
@@ -24,43 +24,18 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(10 + os.getpid() % 80))
 
 
-def _descendants(pid: int) -> list[int]:
-    """Every live descendant of ``pid``, from /proc (children of children included)."""
-    children: dict[int, list[int]] = {}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if fields[0] != "Z":
-            children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
-    found, todo = [], [pid]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
-
-
-def _command(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()[:160]
-    except OSError:
-        return "?"
-
-
 @pytest.fixture(autouse=True)
 def no_process_outlives_its_test():
     """Fail a test that leaves a process running (and end that process, so that it cannot
     publish into the next test's DDS domain)."""
     yield
     deadline = time.monotonic() + 5.0
-    left = _descendants(os.getpid())
+    left = descendants(os.getpid())
     while left and time.monotonic() < deadline:   # processes already signalled may be exiting
         time.sleep(0.1)
-        left = _descendants(os.getpid())
+        left = descendants(os.getpid())
     if left:
-        commands = [_command(pid) for pid in left]
+        commands = [command_line(pid) for pid in left]
         for pid in left:
             try:
                 os.kill(pid, signal.SIGKILL)

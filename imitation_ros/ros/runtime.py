@@ -64,8 +64,8 @@ def declare(node: Node, kind: str) -> SimpleNamespace:
             raise UserError(f"parameter {setting.name!r}: expected "
                             f"{setting.type.__name__}: {exc}") from None
         except (InvalidParameterValueException, ParameterException) as exc:
-            # rclpy's reason ends in "value: <the value given>"
-            given = re.search(r"value: (.*?)\)?$", str(exc.args[0] if exc.args else exc))
+            # rclpy's message starts "Invalid parameter value (<the value given>) for ..."
+            given = re.search(r"parameter value \((.*)\) for parameter", str(exc))
             raise UserError(f"parameter {setting.name!r} must be {setting.constraint()}"
                             f"{', got ' + given.group(1) if given else ''}") from None
         value = node.get_parameter(setting.name).value

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import _descendants
 from rclpy.duration import Duration
 
 from imitation_ros.bags import BagReader
@@ -26,6 +25,7 @@ from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.ros import contract
 from imitation_ros.ros.launcher import LEARNER, RUN_FILE, STATUS_NUMBERS, status_check
 from imitation_ros.ros.monitor import RunMonitor, spin_until
+from support.processes import descendants
 from support.reliability_support import MDP
 
 pytestmark = pytest.mark.ros
@@ -158,7 +158,7 @@ def test_a_signal_stops_every_node_and_closes_the_bag(tmp_path, ros_context, sig
                                                 fit.get("n_observer", 0) > 0
                                                 for fit in monitor.fits),
                           WAIT, lambda: proc.poll() is None), _output(tmp_path)
-        nodes = {pid: _start_time(pid) for pid in _descendants(proc.pid)}
+        nodes = {pid: _start_time(pid) for pid in descendants(proc.pid)}
         assert len(nodes) == 4, nodes
         if target == "group":
             os.killpg(proc.pid, sig)
