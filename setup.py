@@ -36,6 +36,7 @@ setup(
             "em_learner = imitation_ros.ros.nodes.em_learner:main",
             "recorder = imitation_ros.ros.nodes.recorder:main",
             "replayer = imitation_ros.ros.nodes.replayer:main",
+            "visualizer = imitation_ros.ros.nodes.visualizer:main",
         ],
     },
 )

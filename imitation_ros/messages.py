@@ -38,6 +38,8 @@ DIAGNOSTICS = "learner/diagnostics"
 #: The simulators' own status: what they rejected on learner/policy.
 MENTOR_DIAGNOSTICS = "mentor/diagnostics"
 OBSERVER_DIAGNOSTICS = "observer/diagnostics"
+#: The visualizer's picture of the run (derived from the run's topics, so not recorded).
+POLICY_MARKERS = "learner/policy_markers"
 #: Every topic of a run (what a recorder records).
 TOPIC_NAMES = (MAP, MENTOR_STATE, MENTOR_POSE, OBSERVER_EXPERIENCE, OBSERVER_POSE, POLICY,
                DYNAMICS, DIAGNOSTICS, MENTOR_DIAGNOSTICS, OBSERVER_DIAGNOSTICS)

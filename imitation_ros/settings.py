@@ -29,8 +29,8 @@ from imitation_ros.messages import TOPIC_NAMES
 SYSTEM_NODES = ("recorder", "em_learner", "mentor_sim", "observer_agent")
 SIMULATORS = ("mentor_sim", "observer_agent")
 RUN_NODES = ("em_learner", *SIMULATORS)
-#: Every node with parameters (the replayer is not part of a run).
-NODES = (*SYSTEM_NODES, "replayer")
+#: Every node with parameters (the visualizer and the replayer are not part of a run).
+NODES = (*SYSTEM_NODES, "visualizer", "replayer")
 
 #: Largest integer parameter (ROS parameters are int64).
 INT_MAX = 2 ** 63 - 1
@@ -183,6 +183,13 @@ SETTINGS: tuple[Setting, ...] = (
        "contract", ("recorder",), low=0.01, high=3600.0),
     _s("drain_timeout", 2.0, "at shutdown, seconds to keep taking queued messages",
        ("recorder",), low=0.0, high=3600.0),
+    # -- the visualizer ---------------------------------------------------------------------------
+    _s("flag_mask", -1, "flag set whose greedy actions the arrows show (bit i = flag i held); "
+       "-1 = the set the mentor holds now", ("visualizer",), low=-1, flag="--flags"),
+    _s("trail_length", 200, "poses in each of the mentor's and the observer's trails (0 = no "
+       "trails)", ("visualizer",), low=0, high=100_000, flag="--trail"),
+    _s("marker_rate", 10.0, "most learner/policy_markers per second (sent only when something "
+       "changed)", ("visualizer",), low=0.1, high=1000.0),
     # -- the replayer -----------------------------------------------------------------------------
     _s("bag", "", "the bag to replay (a rosbag2 directory or an .mcap file)", ("replayer",)),
     _s("rate", 1.0, "speed-up of the recorded timing; 0 = as fast as the subscribers "

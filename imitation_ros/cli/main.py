@@ -28,6 +28,8 @@ COMMANDS = [
     (("bag", "repair"), "bag_repair",
      "rebuild a valid, indexed bag from what survives of a killed or truncated recording"),
     (("bag", "info"), "bag_info", "what a bag holds: topics, types, counts, QoS"),
+    (("bag", "plot"), "bag_plot",
+     "draw the learned policy's arrows and the trails from a bag, as RViz shows them"),
     (("learn",), "learn",
      "refit (tau, pi^m) offline from a recorded bag, as the live em_learner did"),
 ]

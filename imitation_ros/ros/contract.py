@@ -13,12 +13,14 @@ from dataclasses import dataclass
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from std_msgs.msg import Float64MultiArray, Int64MultiArray, MultiArrayDimension
+from std_msgs.msg import ColorRGBA, Float64MultiArray, Int64MultiArray, MultiArrayDimension
+from visualization_msgs.msg import Marker, MarkerArray
 
 from imitation_ros import messages
+from imitation_ros.experiments.policy_view import TRAIL_COLOURS, PolicyView
 from imitation_ros.messages import (
     DYNAMICS_LABELS,
     EXPERIENCE_LABEL,
@@ -46,7 +48,7 @@ __all__ = ["ContractError", "Experience", "MentorState", "Topic", "TOPICS", "dec
            "decode_dynamics", "decode_experience", "decode_map", "decode_mentor_state",
            "decode_policy", "decode_pose", "encode_diagnostics", "encode_dynamics",
            "encode_experience", "encode_map", "encode_mentor_state", "encode_policy",
-           "encode_pose", "parse_value"]
+           "encode_policy_markers", "encode_pose", "parse_value"]
 
 #: QoS profiles (explicit, so a recorder can store what the publishers offer).
 MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -56,14 +58,19 @@ MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 STREAM_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: Reliable, as RViz's and Foxglove's pose displays subscribe by default (a best-effort
+#: publisher matches no reliable subscriber).
 POSE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE)
 #: The latest estimate: a late subscriber still gets it.
 ESTIMATE_QOS = MAP_QOS
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.VOLATILE)
+#: The latest picture, latched like the estimate it shows: RViz's default (reliable, volatile)
+#: takes it from the next one on, a transient-local subscriber at once.
+MARKERS_QOS = MAP_QOS
 
 
 @dataclass(frozen=True)
@@ -83,6 +90,8 @@ DYNAMICS = Topic(messages.DYNAMICS, Float64MultiArray, ESTIMATE_QOS)
 DIAGNOSTICS = Topic(messages.DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS)
 MENTOR_DIAGNOSTICS = Topic(messages.MENTOR_DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS)
 OBSERVER_DIAGNOSTICS = Topic(messages.OBSERVER_DIAGNOSTICS, DiagnosticArray, DIAGNOSTICS_QOS)
+#: Not in TOPICS: the visualizer derives it from them (`imitation-ros bag plot` draws it again).
+POLICY_MARKERS = Topic(messages.POLICY_MARKERS, MarkerArray, MARKERS_QOS)
 
 #: Every topic of a run, by name (what a recorder records).
 TOPICS = {t.name: t for t in (MAP, MENTOR_STATE, MENTOR_POSE, OBSERVER_EXPERIENCE, OBSERVER_POSE,
@@ -173,3 +182,45 @@ def encode_diagnostics(name: str, message: str, values: dict, level=DiagnosticSt
     status.values = [KeyValue(key=key, value=format_value(v)) for key, v in values.items()]
     msg.status = [status]
     return msg
+
+
+#: Marker sizes (m): an arrow's shaft and head diameters and head length, a trail's width; the
+#: heights keep the arrows above the map, the trails above them, each trail at its own.
+ARROW_SCALE = (0.08, 0.2, 0.2)
+TRAIL_WIDTH = 0.08
+ARROW_Z, TRAIL_Z, TRAIL_Z_STEP = 0.05, 0.1, 0.02
+#: The namespaces of the policy's arrows (id = location) and of each trail (id = piece).
+ARROWS_NS = "policy"
+
+
+def trail_namespace(who: str) -> str:
+    return f"{who}_trail"
+
+
+def encode_policy_markers(view: PolicyView, stamp=None) -> MarkerArray:
+    """A :class:`~imitation_ros.experiments.policy_view.PolicyView` as markers in ``map``: a
+    DELETEALL first, so each array replaces the whole picture (trail pieces that are gone go
+    too), then one ARROW per open cell (namespace ``policy``, id = location, from tail to head)
+    and one LINE_STRIP per piece of each trail (``mentor_trail``, ``observer_trail``)."""
+    def marker(ns: str, marker_id: int, kind: int, colour, points, z: float) -> Marker:
+        out = Marker(ns=ns, id=marker_id, type=kind, action=Marker.ADD,
+                     color=ColorRGBA(r=colour[0], g=colour[1], b=colour[2], a=colour[3]),
+                     points=[Point(x=float(x), y=float(y), z=z) for x, y in points])
+        out.header.frame_id = FRAME_ID
+        if stamp is not None:
+            out.header.stamp = stamp
+        out.pose.orientation.w = 1.0
+        return out
+
+    markers = [Marker(action=Marker.DELETEALL)]
+    markers[0].header.frame_id = FRAME_ID
+    for arrow in view.arrows:
+        markers.append(marker(ARROWS_NS, arrow.location, Marker.ARROW, arrow.colour,
+                              (arrow.tail, arrow.head), ARROW_Z))
+        markers[-1].scale.x, markers[-1].scale.y, markers[-1].scale.z = ARROW_SCALE
+    for level, (who, pieces) in enumerate(view.trails.items()):
+        for i, piece in enumerate(pieces):
+            markers.append(marker(trail_namespace(who), i, Marker.LINE_STRIP,
+                                  TRAIL_COLOURS[who], piece, TRAIL_Z + level * TRAIL_Z_STEP))
+            markers[-1].scale.x = TRAIL_WIDTH
+    return MarkerArray(markers=markers)
