@@ -170,6 +170,12 @@ def decode_map(msg) -> np.ndarray:
     return cells == OCCUPIED
 
 
+def cell_centre(cell: tuple[int, int], n_rows: int) -> tuple[float, float]:
+    """The centre (x, y) of grid cell (row, col) in the ``map`` frame: 1 m cells, the origin at
+    the lower-left corner, row 0 the top row (where the pose topics put an agent)."""
+    return cell[1] + 0.5, n_rows - 1 - cell[0] + 0.5
+
+
 def decode_pose(msg, n_rows: int) -> tuple[int, int]:
     """The grid cell (row, col) of a pose."""
     if msg.header.frame_id != FRAME_ID:

@@ -63,11 +63,6 @@ class PolicyView:
     trails: dict[str, list[list[tuple[float, float]]]]
 
 
-def cell_centre(cell: tuple[int, int], n_rows: int) -> tuple[float, float]:
-    """The centre of grid cell (row, col) in the ``map`` frame (where mentor/pose puts it)."""
-    return cell[1] + 0.5, n_rows - 1 - cell[0] + 0.5
-
-
 def confidence_colour(confidence: float, n_actions: int) -> tuple[float, float, float, float]:
     """The RGBA of an arrow whose greedy action has probability ``confidence``: the ramp's start
     at 1 / n_actions (nothing learned), its end at 1."""
@@ -111,7 +106,7 @@ def policy_arrows(walls: np.ndarray, pi_hat: np.ndarray, flag_mask: int) -> list
     for location, cell in enumerate(open_cells(walls)):
         action = int(np.argmax(rows[location]))
         confidence = float(rows[location, action])
-        x, y = cell_centre(cell, walls.shape[0])
+        x, y = messages.cell_centre(cell, walls.shape[0])
         d_row, d_col = ACTION_OFFSETS[action]
         dx, dy = d_col * ARROW_HALF_LENGTH, -d_row * ARROW_HALF_LENGTH   # y grows northwards
         arrows.append(Arrow(location, action, confidence, (x - dx, y - dy), (x + dx, y + dy),
@@ -135,7 +130,7 @@ def trail(walls: np.ndarray, n_masks: int,
         if previous is None or episode_start or \
                 abs(cell[0] - previous[0]) + abs(cell[1] - previous[1]) > 1:
             pieces.append([])
-        pieces[-1].append(cell_centre(cell, walls.shape[0]))
+        pieces[-1].append(messages.cell_centre(cell, walls.shape[0]))
         previous = cell
     return pieces
 

@@ -166,8 +166,7 @@ def encode_pose(cell: tuple[int, int], n_rows: int, stamp=None) -> PoseStamped:
     msg.header.frame_id = FRAME_ID
     if stamp is not None:
         msg.header.stamp = stamp
-    msg.pose.position.x = cell[1] + 0.5
-    msg.pose.position.y = n_rows - 1 - cell[0] + 0.5
+    msg.pose.position.x, msg.pose.position.y = messages.cell_centre(cell, n_rows)
     msg.pose.orientation.w = 1.0
     return msg
 

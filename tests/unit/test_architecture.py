@@ -100,7 +100,8 @@ sys.exit(main(sys.argv[1:]))
 
 
 @pytest.mark.parametrize("words", [["experiment", "fig2a"], ["experiment", "fig2b"],
-                                   ["learn"], ["bag", "info"], ["bag", "repair"], ["launch"]])
+                                   ["learn"], ["bag", "info"], ["bag", "repair"],
+                                   ["bag", "plot"], ["launch"]])
 def test_every_commands_help_needs_no_ros(words):
     done = _run_blocked(CLI, *words, "--help")
     assert done.returncode == 0 and "usage: imitation-ros" in done.stdout, done.stderr

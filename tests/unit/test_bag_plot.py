@@ -16,13 +16,13 @@ from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.policy_view import (
     ViewError,
     bag_views,
-    cell_centre,
     confidence_colour,
     figure,
     policy_view,
     trail,
 )
 from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.messages import cell_centre
 from imitation_ros.ros import contract
 
 CONFIG = ProtocolConfig(t_max=300, step=100, seed=3)
