@@ -5,6 +5,9 @@ free at its top rate.
 - ``mcap_direct``: the serialized mentor/state messages into an mcap Writer (chunked, indexed,
   uncompressed, like our bags), messages per second.
 - ``bag_writer``: the same through our BagWriter (rosbag2 layout on top of mcap).
+- ``reading``: that bag read back in log-time order by the mcap library's reader and by our
+  BagReader, which checks every size before it reads or decompresses anything (messages per
+  second, best of 3).
 - ``recorder``: the recorder node in this process, fed over DDS by a publisher process sending
   one burst (reliable, a history deep enough to resend anything); messages per second from its
   first written message to its last, and how many arrived.
@@ -84,6 +87,30 @@ def bag_writer(messages: list[bytes], directory: Path) -> float:
         for i, data in enumerate(messages):
             writer.write("/mentor/state", data, log_time=i)
     return len(messages) / (time.perf_counter() - started)
+
+
+def reading(bag: Path) -> dict:
+    """Messages per second reading ``bag`` (one MCAP file) in log-time order, best of 3."""
+    from mcap.reader import make_reader
+
+    from imitation_ros.bags import BagReader
+
+    def mcap_library() -> int:
+        with open(next(bag.glob("*.mcap")), "rb") as stream:
+            return sum(1 for _ in make_reader(stream).iter_messages(log_time_order=True))
+
+    def ours() -> int:
+        return sum(1 for _ in BagReader(bag).messages())
+
+    rates = {}
+    for name, read in (("mcap_reader", mcap_library), ("bag_reader", ours)):
+        best = float("inf")
+        for _ in range(3):
+            started = time.perf_counter()
+            count = read()
+            best = min(best, time.perf_counter() - started)
+        rates[name] = count / best
+    return rates
 
 
 def recorder_over_dds(n: int, directory: Path) -> dict:
@@ -183,10 +210,11 @@ def run(quick: bool) -> dict:
         directory = Path(tmp)
         direct = mcap_direct(messages)
         ours = bag_writer(messages, directory)
+        read = reading(directory / "bag_writer")
         recorder = recorder_over_dds(sizes["messages"], directory)
         top = simulator_top_rate(sizes["sim_steps"], directory)
     return {"messages": sizes["messages"], "mcap_direct_msgs_per_s": direct,
-            "bag_writer_msgs_per_s": ours, "recorder": recorder,
+            "bag_writer_msgs_per_s": ours, "reading_msgs_per_s": read, "recorder": recorder,
             "recorder_vs_mcap": recorder["msgs_per_s"] / direct, "top_rate": top}
 
 
@@ -196,6 +224,9 @@ def table(result: dict) -> str:
         f"recording {result['messages']} mentor/state messages (msgs/s):",
         f"  mcap Writer directly     {result['mcap_direct_msgs_per_s']:>10.0f}",
         f"  our BagWriter            {result['bag_writer_msgs_per_s']:>10.0f}",
+        "reading it back in log-time order (msgs/s):",
+        f"  mcap reader              {result['reading_msgs_per_s']['mcap_reader']:>10.0f}",
+        f"  our BagReader (checked)  {result['reading_msgs_per_s']['bag_reader']:>10.0f}",
         f"  recorder node over DDS   {rec['msgs_per_s']:>10.0f}   "
         f"({result['recorder_vs_mcap']:.2f} x mcap; {rec['written']}/{rec['messages']} written)",
         f"mentor_sim free at its top rate: {top['steps_per_s']:.0f} steps/s, "

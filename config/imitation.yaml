@@ -19,6 +19,9 @@
     topics: ["map", "mentor/state", "mentor/pose", "observer/experience", "observer/pose", "learner/policy", "learner/dynamics", "learner/diagnostics", "mentor/diagnostics", "observer/diagnostics"]
     bag: ""
     chunk_size: 786432
+    chunk_seconds: 1.0
+    max_bag_size: 0
+    max_total_size: 0
     compression: "none"
     run_config: ""
     depth: 10000

@@ -11,7 +11,10 @@ offline refit knows the seed, model, mode and schedule. No rclpy here.
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import asdict, dataclass, field
+
+import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.control.exploration import EpsilonSchedule
@@ -150,9 +153,72 @@ class RunConfig:
 
     @classmethod
     def from_json(cls, text: str) -> "RunConfig":
+        """The run config of :meth:`to_json`'s text. Anything else is a UserError: text longer
+        or nested deeper than a run config can be (refused before it is parsed: it comes from
+        a bag, anyone's), an unknown field, a value of the wrong JSON type or out of range."""
+        def refused(reason) -> UserError:
+            return UserError(f"not an imitation_ros run config: {reason}")
+
+        if not isinstance(text, str):
+            raise refused(f"a {type(text).__name__}, not text")
+        if len(text) > MAX_RUN_JSON:
+            raise refused(f"{len(text)} characters, more than {MAX_RUN_JSON}")
+        if _nested_deeper(text, MAX_RUN_JSON_DEPTH):
+            raise refused(f"nested more than {MAX_RUN_JSON_DEPTH} levels deep")
         try:
-            data = json.loads(text)
+            data = _typed(json.loads(text), _run_json_types(), "")
             protocol = ProtocolConfig.from_dict(data.pop("protocol"))
             return cls(protocol=protocol, **data)
-        except (ValueError, KeyError, TypeError, AttributeError) as exc:
-            raise UserError(f"not an imitation_ros run config: {exc}") from None
+        except (ValueError, KeyError, TypeError, AttributeError, OverflowError,
+                RecursionError) as exc:
+            raise refused(exc) from None
+
+
+# -- RunConfig.from_json's checks -----------------------------------------------------------------
+#: A run config's JSON is a few kilobytes (most of it the map, which has at most
+#: gridmap.MAX_STATES cells) and three levels deep.
+MAX_RUN_JSON = 8 * 2 ** 20
+MAX_RUN_JSON_DEPTH = 8
+#: A JSON string, or an unclosed one up to the end (possessive: each character is looked at once).
+_JSON_STRING = re.compile(r'"[^"\\]*+(?:\\.[^"\\]*+)*+"?')
+
+
+def _nested_deeper(text: str, depth: int) -> bool:
+    """Whether the JSON ``text`` nests arrays and objects more than ``depth`` deep, found
+    without parsing it (the parser recurses once per level): with the strings emptied, the
+    running count of opening less closing brackets."""
+    codes = np.frombuffer(_JSON_STRING.sub('""', text).encode(), np.uint8)
+    steps = np.isin(codes, list(b"[{")).astype(np.int32) - np.isin(codes, list(b"]}"))
+    return bool(codes.size) and int(np.cumsum(steps).max()) > depth
+
+
+def _run_json_types() -> dict:
+    """The JSON type of every field of :meth:`RunConfig.to_json` (objects as dicts)."""
+    protocol: dict = {"map_text": str, "epsilon": {}, "em": {}}
+    for path, name in PROTOCOL_PARAMETERS.items():
+        *parent, leaf = path.split(".")
+        (protocol[parent[0]] if parent else protocol)[leaf] = settings.get(name).type
+    return {"protocol": protocol, **{name: settings.get(name).type
+                                     for name in ("model", "mode", "run", "rate", "map_file")}}
+
+
+def _typed(data, types: dict, where: str) -> dict:
+    """``data`` (parsed JSON) if it is an object with only the fields of ``types``, each of its
+    type (an int where a float is expected becomes the float); else TypeError."""
+    if not isinstance(data, dict):
+        raise TypeError(f"{where.rstrip('.') or 'it'} is a {type(data).__name__}, not an object")
+    out = {}
+    for key, value in data.items():
+        expected = types.get(key)
+        if expected is None:
+            raise TypeError(f"unknown field {where}{key[:80]}")
+        if isinstance(expected, dict):
+            out[key] = _typed(value, expected, f"{where}{key}.")
+        elif expected is float and type(value) is int:
+            out[key] = float(value)
+        elif type(value) is not expected:
+            raise TypeError(f"{where}{key} must be a {expected.__name__}, got "
+                            f"{type(value).__name__}")
+        else:
+            out[key] = value
+    return out

@@ -171,8 +171,19 @@ SETTINGS: tuple[Setting, ...] = (
     _s("topics", TOPIC_NAMES, "topics to record; relative names resolve in the node's "
        "namespace (default: every topic of the contract)", ("recorder",)),
     _s("bag", "", "bag directory to create; empty = bags/rosbag2_DATE-TIME", ("recorder",)),
+    # (at most half the readers' chunk limit, bags.format.MAX_CHUNK_BYTES: a chunk exceeds
+    # its size by up to one message)
     _s("chunk_size", 768 * 1024, "MCAP chunk size in bytes (uncompressed)", ("recorder",),
-       low=1, high=2 ** 31),
+       low=1, high=2 ** 27),
+    _s("chunk_seconds", 1.0, "close the open chunk and flush the file at least this often, so "
+       "that a SIGKILL loses at most this many seconds of messages; 0 = by chunk_size only",
+       ("recorder",), low=0.0, high=3600.0),
+    _s("max_bag_size", 0, "split the bag: once an MCAP file holds this many bytes, the next "
+       "message starts the next file (`<bag>_1.mcap`, ...), as `ros2 bag record --max-bag-size`;"
+       " 0 = one file", ("recorder",), low=0),
+    _s("max_total_size", 0, "stop recording once the bag's files hold this many bytes "
+       "together: the bag is closed, the node keeps running; 0 = no limit", ("recorder",),
+       low=0),
     _s("compression", "none", "chunk compression: none (rosbag2's default) or zstd",
        ("recorder",), choices=("none", "zstd")),
     _s("run_config", "", "the run's settings (JSON), kept in the bag's MCAP metadata record "
@@ -200,6 +211,9 @@ SETTINGS: tuple[Setting, ...] = (
        "up (exit 2)", ("replayer",), low=0.0, high=86400.0),
     _s("depth", 1000, "publisher depth where the recording does not say (DDS does not announce "
        "history depth)", ("replayer",), low=1, high=1_000_000),
+    _s("max_chunk_bytes", 256 * 2 ** 20, "the most decompressed chunk data read from the bag "
+       "at once; a bag with larger chunks is refused (as the commands do unless "
+       "IMITATION_ROS_MAX_CHUNK_BYTES says otherwise)", ("replayer",), low=1),
 )
 
 

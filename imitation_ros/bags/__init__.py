@@ -1,8 +1,9 @@
 """rosbag2-compatible bags (MCAP storage) without ROS.
 
-:class:`BagWriter` writes a rosbag2 directory the way rosbag2's MCAP storage does;
-:class:`BagReader` reads one back (raw CDR bytes in log-time order, or decoded from the bag's
-own schemas). The format itself is :mod:`imitation_ros.bags.format`. Nothing here imports rclpy
+:class:`BagWriter` writes a rosbag2 directory the way rosbag2's MCAP storage does (split by size
+if asked); :class:`BagReader` reads one back (raw CDR bytes in log-time order, or decoded from the
+bag's own schemas), every size in it checked before it is believed
+(:mod:`imitation_ros.bags.mcapfile`). The format itself is :mod:`imitation_ros.bags.format`. Nothing here imports rclpy
 or a message package; the installed interface files (:mod:`imitation_ros.bags.definitions`,
 which the writer reads when a topic is added) are imported only when one of their names is used.
 """

@@ -51,6 +51,9 @@ def type_name_of(message_class) -> str:
 def message_class(name: str):
     """The generated Python class of a message type."""
     package, namespace, type_ = _split(name)
+    # a name from a bag names a module to import: only an installed interface's, never some
+    # other package whose import alone does something
+    _interface_file(name, "msg")
     try:
         return getattr(importlib.import_module(f"{package}.{namespace}"), type_)
     except (ImportError, AttributeError) as exc:

@@ -12,6 +12,7 @@ list in metadata.yaml.
 from __future__ import annotations
 
 import enum
+import reprlib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -25,6 +26,20 @@ METADATA_FILE = "metadata.yaml"
 BAGFILE_INFORMATION = "rosbag2_bagfile_information"
 #: rosbag2's default MCAP chunk size.
 DEFAULT_CHUNK_SIZE = 768 * 1024
+#: The recorder closes its open chunk at least this often (seconds), so that a SIGKILL loses
+#: at most this much of the recording.
+DEFAULT_CHUNK_SECONDS = 1.0
+#: The most decompressed chunk data a reader holds at once (one chunk, or the chunks whose time
+#: ranges overlap while their messages are merged into log-time order): a 100 KB compressed
+#: chunk can claim, or expand to, terabytes.
+MAX_CHUNK_BYTES = 256 * 2 ** 20
+#: The environment variable that sets another limit for the commands (`learn`, `bag info`,
+#: `bag repair`); the replayer has the parameter ``max_chunk_bytes``.
+MAX_CHUNK_BYTES_VARIABLE = "IMITATION_ROS_MAX_CHUNK_BYTES"
+#: The largest metadata.yaml a reader parses (one of thousands of split files is a few MB).
+MAX_METADATA_BYTES = 16 * 2 ** 20
+#: The most characters of custom_data (rosbag2's string pairs) bag repair carries over.
+MAX_CUSTOM_DATA = 2 ** 20
 #: Name of the MCAP metadata record in which rosbag2 keeps its serialized metadata.
 ROSBAG2_RECORD = "rosbag2"
 #: Name of the MCAP metadata record holding the run config (key ``config``: the JSON).
@@ -148,12 +163,32 @@ def dump_profiles(profiles: list[dict]) -> str:
 
 def load_profiles(text) -> list[dict]:
     """Offered QoS profiles from YAML text or an already parsed list; empty for "" or None.
-    Raises ValueError for anything but a list of mappings."""
+    Raises ValueError for anything but a list of mappings of :data:`QOS_FIELDS` to plain values
+    (durations ``{sec, nsec}``); keeping to that form also keeps YAML aliases (``*a``) from
+    standing for more data than the text holds."""
     try:
         items = yaml.safe_load(text) if isinstance(text, str) else text
-    except yaml.YAMLError as exc:
+    except (yaml.YAMLError, ValueError, RecursionError) as exc:
         raise ValueError(f"offered QoS profiles are not YAML: {exc}") from exc
     items = items or []
-    if not isinstance(items, list) or not all(isinstance(item, dict) for item in items):
-        raise ValueError(f"offered QoS profiles must be a list of mappings, got {items!r}")
+    if not isinstance(items, list) or not all(_is_profile(item) for item in items):
+        # (reprlib: the repr of nested aliases would be as large as what they stand for)
+        raise ValueError(f"offered QoS profiles must be a list of mappings of "
+                         f"{', '.join(QOS_FIELDS)}, got {reprlib.repr(items)}")
     return items
+
+
+def _is_profile(item) -> bool:
+    def plain(value) -> bool:
+        return value is None or isinstance(value, (str, int, float))
+
+    return isinstance(item, dict) and all(
+        name in QOS_FIELDS and (plain(value) or isinstance(value, dict) and all(
+            key in ("sec", "nsec") and plain(part) for key, part in value.items()))
+        for name, value in item.items())
+
+
+def split_file_name(bag_name: str, index: int) -> str:
+    """The name of a bag's ``index``-th MCAP file, as rosbag2 names them: ``<bag>_0.mcap``,
+    ``<bag>_1.mcap``, ..."""
+    return f"{bag_name}_{index}.mcap"

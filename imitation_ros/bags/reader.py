@@ -1,24 +1,51 @@
-"""Reading our bags (any rosbag2 MCAP bag, in fact) with the mcap library: topics, counts, QoS,
-metadata records, and the messages in log-time order, raw or decoded from the bag's own
-schemas. No ROS is needed."""
+"""Reading our bags (any rosbag2 MCAP bag, in fact): topics, counts, QoS, metadata records, and
+the messages in log-time order, raw or decoded from the bag's own schemas. No ROS is needed.
+
+The files are read through :mod:`imitation_ros.bags.mcapfile`, which checks every size before
+reading or decompressing anything: a crafted or damaged bag is a :class:`BagError` (one line),
+never a traceback, an exhausted memory or a hang. The files a bag's metadata.yaml names must be
+in the bag's directory.
+"""
 
 from __future__ import annotations
 
+import heapq
 import re
+import reprlib
 import struct
+from array import array
+from collections import deque
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, NamedTuple
 
+import numpy as np
 import yaml
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import Schema
-from mcap.stream_reader import CRCValidationError
+from mcap.opcode import Opcode
+from mcap.records import ChunkIndex, Schema
+from mcap.summary import Summary
 from mcap_ros2.decoder import DecoderFactory
 
-from imitation_ros.bags.format import BAGFILE_INFORMATION, METADATA_FILE, load_profiles
+from imitation_ros.bags.format import (
+    BAGFILE_INFORMATION,
+    MAX_METADATA_BYTES,
+    METADATA_FILE,
+    load_profiles,
+)
+from imitation_ros.bags.mcapfile import (
+    MESSAGE_FIELDS,
+    PREFIX,
+    Damaged,
+    McapFile,
+    TooLarge,
+    chunk_limit,
+    describe_size,
+    walk,
+)
 from imitation_ros.errors import UserError
+
+#: A message record's channel id, sequence and log time (what ordering needs).
+_MESSAGE_KEY = struct.Struct("<HIQ")
 
 
 class BagError(UserError, ValueError):
@@ -46,14 +73,20 @@ class TopicInfo:
 
 
 class BagReader:
-    """A rosbag2 directory (metadata.yaml + .mcap) or a bare .mcap file."""
+    """A rosbag2 directory (metadata.yaml + .mcap files) or a bare .mcap file.
 
-    def __init__(self, path: Path | str):
+    ``max_chunk_bytes`` (default :func:`~imitation_ros.bags.mcapfile.chunk_limit`: 256 MiB, or
+    ``IMITATION_ROS_MAX_CHUNK_BYTES``) bounds the decompressed chunk data held at once.
+    """
+
+    def __init__(self, path: Path | str, max_chunk_bytes: int | None = None):
         self.path = Path(path)
+        self.max_chunk_bytes = chunk_limit(max_chunk_bytes)
         self.files = _bag_files(self.path)
         self.topics: dict[str, TopicInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.message_count, self.start_time, self.end_time = 0, None, None
+        self._summaries: dict[Path, Summary] = {}
         for file in self.files:
             self._read_summary(file)
 
@@ -63,19 +96,61 @@ class BagReader:
         return 0 if self.start_time is None else self.end_time - self.start_time
 
     def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
-        """The raw messages (optionally of some topics only), in log-time order."""
-        wanted = None if topics is None else list(topics)
-        for file in self.files:
-            with open(file, "rb") as stream:
-                try:
-                    # a damaged chunk must fail, not yield fewer messages: check its CRC
-                    reader = make_reader(stream, validate_crcs=True)
-                    for schema, channel, message in reader.iter_messages(
-                            topics=wanted, log_time_order=True):
-                        yield BagMessage(channel.topic, schema.name if schema else "",
-                                         message.data, message.log_time, message.publish_time)
-                except (McapError, CRCValidationError) as exc:
-                    raise BagError(f"{file}: damaged: {exc}") from exc
+        """The raw messages (optionally of some topics only) in log-time order, ties in the
+        order they were written, across every file of a split bag (whose files overlap in time
+        where it was split). A chunk is decompressed only once its messages are due, and at
+        most ``max_chunk_bytes`` of chunks that overlap in time are held at once."""
+        wanted = None if topics is None else set(topics)
+        pending = []
+        for number, file in enumerate(self.files):
+            summary = self._summaries[file]
+            channels = {channel_id: (channel.topic, summary.schemas[channel.schema_id].name
+                                     if channel.schema_id else "")
+                        for channel_id, channel in summary.channels.items()}
+            ids = {channel_id for channel_id, (topic, _) in channels.items()
+                   if wanted is None or topic in wanted}
+            # a chunk's index names its channels (without one, only reading it tells)
+            pending += [(index.message_start_time, number, index.chunk_start_offset, index, file,
+                         ids, channels) for index in summary.chunk_indexes
+                        if not index.message_index_offsets or
+                        ids.intersection(index.message_index_offsets)]
+        pending = deque(sorted(pending, key=lambda chunk: chunk[:3]))
+        heap: list = []     # (log time, file number, chunk offset, position in its order, chunk)
+        held = 0
+        while pending or heap:
+            # every chunk that may hold a message due before the next one is opened first
+            while pending and (not heap or pending[0][0] <= heap[0][0]):
+                _, number, offset, index, file, ids, channels = pending.popleft()
+                if held and held + index.uncompressed_size > self.max_chunk_bytes:
+                    raise BagError(
+                        f"{file}: the chunk at byte {offset} overlaps in time with chunks held "
+                        f"to merge them into log-time order, and together they hold "
+                        f"{describe_size(held + index.uncompressed_size)} decompressed, more "
+                        f"than the limit of {describe_size(self.max_chunk_bytes)}")
+                chunk = self._chunk(file, index, ids, channels)
+                if chunk.times.size:
+                    held += len(chunk.data)
+                    heapq.heappush(heap, (int(chunk.times[0]), number, offset, 0, chunk))
+            if not heap:
+                continue
+            _, number, offset, position, chunk = heapq.heappop(heap)
+            yield chunk.message(position)
+            if position + 1 < chunk.times.size:
+                heapq.heappush(heap, (int(chunk.times[position + 1]), number, offset,
+                                      position + 1, chunk))
+            else:
+                held -= len(chunk.data)
+
+    def _chunk(self, file: Path, index: ChunkIndex, ids: set[int], channels: dict) -> "_Chunk":
+        try:
+            with McapFile(file, self.max_chunk_bytes) as mcap:
+                return _Chunk(mcap.chunk(index), index, ids, channels)
+        except TooLarge as exc:
+            raise BagError(f"{file}: {exc}") from None
+        except Damaged as exc:
+            raise BagError(f"{file}: damaged: {exc}") from None
+        except OSError as exc:
+            raise BagError(f"{file}: cannot be read: {exc.strerror or exc}") from None
 
     def decoder(self, topic: str) -> Callable[[bytes], Any]:
         """A function from one of the topic's messages (CDR bytes) to an object shaped like the
@@ -104,19 +179,25 @@ class BagReader:
         return checked
 
     def _read_summary(self, file: Path) -> None:
-        with open(file, "rb") as stream:
-            try:
-                reader = make_reader(stream)
-                header, summary = reader.get_header(), reader.get_summary()
-                records = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            except (McapError, OSError, ValueError) as exc:
-                raise BagError(f"{file} is not a readable MCAP file: {exc}") from exc
+        try:
+            with McapFile(file, self.max_chunk_bytes) as mcap:
+                (header, _), summary = mcap.header(), mcap.summary()
+                records = [mcap.metadata(index) for index in summary.metadata_indexes] \
+                    if summary else []
+        except Damaged as exc:
+            raise BagError(f"{file} is not a readable MCAP file: {exc}") from None
+        except OSError as exc:
+            raise BagError(f"{file} is not a readable MCAP file: {exc.strerror or exc}") from None
         if header.profile != "ros2":
-            raise BagError(f"{file}: MCAP profile is {header.profile!r}, not 'ros2'")
+            raise BagError(f"{file}: MCAP profile is {reprlib.repr(header.profile)}, not 'ros2'")
         if summary is None or summary.statistics is None:
             raise BagError(f"{file} has no summary (was the recording closed cleanly?)")
-        self.metadata.update(records)
         stats = summary.statistics
+        if stats.message_count and not summary.chunk_indexes:
+            raise BagError(f"{file}: its messages are not in chunks, which this reader needs "
+                           "(imitation-ros bag repair rewrites it chunked)")
+        self._summaries[file] = summary
+        self.metadata.update((record.name, dict(record.metadata)) for record in records)
         if stats.message_count:
             first, last = stats.message_start_time, stats.message_end_time
             self.start_time = first if self.start_time is None else min(first, self.start_time)
@@ -130,17 +211,59 @@ class BagReader:
                                                      message_count=known.message_count + count)
                 continue
             schema = summary.schemas.get(channel.schema_id)
+            where = f"{file}: {channel.topic[:200]}"
             try:
                 offered = load_profiles(channel.metadata.get("offered_qos_profiles", ""))
-            except ValueError as exc:
-                raise BagError(f"{file}: {channel.topic}: {exc}") from exc
+                definition = schema.data.decode("utf-8") if schema else ""
+            except ValueError as exc:       # (UnicodeDecodeError is one)
+                raise BagError(f"{where}: {exc}") from None
             self.topics[channel.topic] = TopicInfo(
                 name=channel.topic, msgtype=schema.name if schema else "", message_count=count,
                 offered_qos_profiles=offered,
-                type_hash=channel.metadata.get("topic_type_hash", ""),
-                definition=schema.data.decode("utf-8") if schema else "",
+                type_hash=channel.metadata.get("topic_type_hash", ""), definition=definition,
                 message_encoding=channel.message_encoding,
                 schema_encoding=schema.encoding if schema else "")
+
+
+class _Chunk:
+    """A decompressed chunk's wanted messages, by log time (16 bytes each beside the data)."""
+
+    def __init__(self, data, index: ChunkIndex, ids: set[int], channels: dict):
+        offset = index.chunk_start_offset
+        times, positions = array("Q"), array("Q")
+        for opcode, position, length in walk(data, offset):
+            if opcode != Opcode.MESSAGE:
+                continue
+            if length < MESSAGE_FIELDS.size:
+                raise Damaged(f"a message in the chunk at byte {offset} is shorter than its "
+                              "fields", offset)
+            channel_id, _, log_time = _MESSAGE_KEY.unpack_from(data, position + PREFIX.size)
+            if channel_id not in channels:
+                raise Damaged(f"a message in the chunk at byte {offset} is on channel "
+                              f"{channel_id}, which the file does not define", offset)
+            if not index.message_start_time <= log_time <= index.message_end_time:
+                # the merge opens chunks by their stated start: a message before it would be
+                # out of order
+                raise Damaged(f"a message in the chunk at byte {offset} is logged at {log_time},"
+                              f" outside the chunk's stated time range", offset)
+            if channel_id in ids:
+                times.append(log_time)
+                positions.append(position)
+        times = np.frombuffer(times, np.uint64)
+        order = np.argsort(times, kind="stable")
+        self.times, self.positions = times[order], np.frombuffer(positions, np.uint64)[order]
+        # (copies come out of a memoryview once, where slicing a bytearray would copy twice)
+        self.data, self.view, self.channels = data, memoryview(data), channels
+
+    def message(self, i: int) -> BagMessage:
+        position = int(self.positions[i])
+        _, length = PREFIX.unpack_from(self.data, position)
+        channel_id, _, log_time, publish_time = MESSAGE_FIELDS.unpack_from(
+            self.data, position + PREFIX.size)
+        topic, msgtype = self.channels[channel_id]
+        start = position + PREFIX.size + MESSAGE_FIELDS.size
+        return BagMessage(topic, msgtype, bytes(self.view[start:position + PREFIX.size + length]),
+                          log_time, publish_time)
 
 
 def bag_metadata(directory: Path) -> dict | None:
@@ -150,9 +273,14 @@ def bag_metadata(directory: Path) -> dict | None:
     if not metadata.is_file():
         return None
     try:
+        size = metadata.stat().st_size
+        if size > MAX_METADATA_BYTES:
+            raise BagError(f"{metadata} is {describe_size(size)}, more than the "
+                           f"{describe_size(MAX_METADATA_BYTES)} rosbag2 metadata may take")
         info = yaml.safe_load(metadata.read_text(encoding="utf-8"))[BAGFILE_INFORMATION]
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise BagError(f"{metadata} is not rosbag2 metadata: {exc}") from exc
+    except (OSError, ValueError, yaml.YAMLError, KeyError, TypeError, RecursionError) as exc:
+        # (ValueError: not UTF-8, or an integer of more digits than Python converts)
+        raise BagError(f"{metadata} is not rosbag2 metadata: {reprlib.repr(exc)}") from None
     if not isinstance(info, dict):
         raise BagError(f"{metadata} is not rosbag2 metadata: {BAGFILE_INFORMATION} is "
                        f"{type(info).__name__}")
@@ -164,7 +292,22 @@ def mcap_files(directory: Path) -> list[Path]:
     numbers compared as numbers: ``bag_2`` before ``bag_10``)."""
     def key(path: Path):
         return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
-    return sorted(directory.glob("*.mcap"), key=key)
+    files = sorted(directory.glob("*.mcap"), key=key)
+    for file in files:
+        _check_inside(directory, file, file.name)
+    return files
+
+
+def _check_inside(directory: Path, file: Path, name: str) -> None:
+    """BagError unless ``file`` (named ``name`` in the bag) is a file in ``directory``: a bag's
+    files are its own, not whatever a link or ``../`` points at."""
+    try:
+        inside = file.resolve().is_relative_to(directory.resolve()) and file.is_file()
+    except (OSError, ValueError) as exc:        # (a name with a NUL byte: ValueError)
+        raise BagError(f"{directory}: cannot open {reprlib.repr(name)}: {exc}") from None
+    if not inside:
+        where = "missing" if not file.exists() else "not a file in the bag directory"
+        raise BagError(f"{directory}: {reprlib.repr(name)} is {where}")
 
 
 def _bag_files(path: Path) -> list[Path]:
@@ -176,17 +319,20 @@ def _bag_files(path: Path) -> list[Path]:
     if info is None:
         files = mcap_files(path)
     else:
-        try:
-            files = [path / name for name in info["relative_file_paths"]]
-        except (KeyError, TypeError) as exc:
-            raise BagError(f"{path / METADATA_FILE} is not rosbag2 metadata: {exc}") from exc
+        names = info.get("relative_file_paths")
+        if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
+            raise BagError(f"{path / METADATA_FILE} is not rosbag2 metadata: "
+                           "relative_file_paths is not a list of file names")
         if info.get("storage_identifier") != "mcap":
-            raise BagError(f"{path}: storage {info.get('storage_identifier')!r} is not mcap")
+            raise BagError(f"{path}: storage {reprlib.repr(info.get('storage_identifier'))} is "
+                           "not mcap")
+        if len(set(names)) != len(names):
+            raise BagError(f"{path / METADATA_FILE}: relative_file_paths names a file twice")
+        files = [path / name for name in names]
+        for name, file in zip(names, files):
+            _check_inside(path, file, name)
     if not files:
         raise BagError(f"{path}: no MCAP file in the bag")
-    for file in files:
-        if not file.is_file():
-            raise BagError(f"{path}: {file.name} is missing")
     return files
 
 

@@ -10,21 +10,37 @@ learner/policy and learner/dynamics).
 No ROS is needed: the messages are decoded from the schemas stored in the bag
 (:meth:`~imitation_ros.bags.reader.BagReader.decoder`) and checked by the contract's decoders
 in :mod:`imitation_ros.messages`, which the live learner runs too.
+
+A bad message is what it is to the live learner, one rejection counted by kind: one that is no
+CDR of its type counts as ``undecodable``, and one larger than the contract's messages can be
+is rejected (``bad_layout``) before it is decoded, as decoding builds a Python object per value.
+A recorded estimate or diagnostic that breaks the contract is left out of the comparison (and
+counted). What makes the whole bag unusable is a UserError: a schema without the contract's
+fields, a run config that is not one.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from imitation_ros import messages
+from imitation_ros.bags.reader import BagError
 from imitation_ros.errors import UserError
 
 MENTOR, OBSERVER = messages.MENTOR_STATE, messages.OBSERVER_EXPERIENCE
 POLICY, DYNAMICS, DIAGNOSTICS = messages.POLICY, messages.DYNAMICS, messages.DIAGNOSTICS
+#: The most bytes of CDR a mentor/state or observer/experience message can take (three or four
+#: int64 and a label: about 100).
+MAX_STREAM_BYTES = 4096
+#: Room beside an estimate's values (8 bytes each) for its layout, and the most bytes of CDR a
+#: recorded diagnostics message may take.
+LAYOUT_BYTES, MAX_DIAGNOSTICS_BYTES = 64 * 1024, 2 ** 20
 
 
 def recorded_config(reader):
@@ -61,8 +77,8 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
                         f"{', '.join(sorted(reader.topics)) or 'no topics'})")
     live = config is not None and config.model == model and seed in (None,
                                                                       config.protocol.seed)
-    recorded = recorded_outputs(reader, topics) if live else {}
     session = LearnerSession(**session_settings(model, config, map_file, seed))
+    recorded = recorded_outputs(reader, topics, session) if live else {}
     last_fit = recorded["fits"][-1]["fit"] if recorded.get("fits") else None
     streams = {topics["mentor"]: ("mentor", messages.decode_mentor_state, session.mentor)}
     if topics["observer"] is not None:
@@ -75,7 +91,7 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
                         unit="msg", leave=False):
         who, decode, feed = streams[message.topic]
         try:
-            feed(decode(cdr[message.topic](message.data)))
+            feed(contract_value(message, cdr[message.topic], decode, MAX_STREAM_BYTES))
         except messages.ContractError as exc:
             session.reject(who, exc.kind)
         while session.fit_due() and (last_fit is None or session.learner.fits < last_fit):
@@ -121,19 +137,57 @@ def session_settings(model: str, config, map_file: Path | None, seed: int | None
                 evaluation=evaluation)
 
 
-def recorded_outputs(reader, topics: dict) -> dict:
-    """The live learner's fits (diagnostics) and its last published policy and dynamics."""
-    out: dict = {"fits": []}
+def contract_value(message, cdr, decode, max_bytes: int):
+    """What the contract's ``decode`` makes of a recorded message (CDR bytes, decoded by
+    ``cdr`` from the bag's schema), or the ContractError that rejects it; a UserError if the
+    schema does not give the contract's fields."""
+    if len(message.data) > max_bytes:
+        raise messages.ContractError("bad_layout", f"{message.topic}: {len(message.data)} bytes, "
+                                                   f"more than the contract's {max_bytes}")
+    try:
+        msg = cdr(message.data)
+    except BagError as exc:
+        raise messages.ContractError("undecodable", str(exc)) from None
+    try:
+        return decode(msg)
+    except messages.ContractError:
+        raise
+    except (AttributeError, TypeError, ValueError, OverflowError) as exc:
+        raise UserError(f"{message.topic}: the bag's {message.msgtype} schema does not have "
+                        f"the contract's fields ({exc})") from None
+
+
+def recorded_outputs(reader, topics: dict, session) -> dict:
+    """The live learner's fits (diagnostics) and its last published policy and dynamics, of the
+    shapes ``session`` fits; ``ignored`` counts the recorded ones that break the contract."""
+    n_states, n_actions = session.learner.n_states, session.learner.n_actions
+    dynamics_shape = session.dynamics().shape
+    decoders = {
+        "policy": (partial(messages.decode_policy, shape=(n_states, n_actions)),
+                   8 * n_states * n_actions + LAYOUT_BYTES),
+        "dynamics": (partial(messages.decode_dynamics, shape=dynamics_shape),
+                     8 * math.prod(dynamics_shape) + LAYOUT_BYTES),
+        "diagnostics": (messages.decode_diagnostics, MAX_DIAGNOSTICS_BYTES)}
+    out: dict = {"fits": [], "ignored": 0}
     wanted = {topics[k]: k for k in ("policy", "dynamics", "diagnostics") if topics[k]}
     cdr = {topic: reader.decoder(topic) for topic in wanted}
     for message in reader.messages(wanted):
-        kind, msg = wanted[message.topic], cdr[message.topic](message.data)
+        kind = wanted[message.topic]
+        try:
+            value = contract_value(message, cdr[message.topic], *decoders[kind])
+        except messages.ContractError:
+            out["ignored"] += 1
+            continue
         if kind == "diagnostics":
-            out["fits"] += [v for v in messages.decode_diagnostics(msg) if v.get("fit", 0) > 0]
+            out["fits"] += [v for v in value if _fit_number(v.get("fit")) > 0]
         else:
-            decode = messages.decode_policy if kind == "policy" else messages.decode_dynamics
-            out[kind] = decode(msg)
+            out[kind] = value
     return out
+
+
+def _fit_number(value) -> int:
+    """A diagnostics' fit number (0 for anything but a positive int: a forged one)."""
+    return value if isinstance(value, int) and not isinstance(value, bool) else 0
 
 
 def compare(recorded: dict, values: dict, pi_hat: np.ndarray, tau_hat: np.ndarray) -> dict:
@@ -141,7 +195,8 @@ def compare(recorded: dict, values: dict, pi_hat: np.ndarray, tau_hat: np.ndarra
     final = recorded["fits"][-1]
     keys = ("fit", "n_mentor", "n_observer", "log_likelihood", "em_iterations")
     out = {"final_fit": {k: final.get(k) for k in keys},
-           "same_fit": all(final.get(k) == values.get(k) for k in keys)}
+           "same_fit": all(final.get(k) == values.get(k) for k in keys),
+           "ignored": recorded["ignored"]}
     for kind, estimate in (("policy", pi_hat), ("dynamics", tau_hat)):
         if kind in recorded:
             out[f"same_{kind}"] = bool(np.array_equal(recorded[kind], estimate))
@@ -155,6 +210,9 @@ def describe(model: str, result: dict) -> str:
              f"log-likelihood {report['log_likelihood']:.3f}"]
     if "pi_error" in report:
         lines.append(f"  errors: pi {report['pi_error']:.4f}, tau {report['tau_error']:.4f}")
+    if counts["rejected"]:
+        lines.append("  rejected: " + ", ".join(f"{kind} {n}" for kind, n in
+                                                sorted(counts["rejected"].items())))
     if "recorded" in result:
         rec = result["recorded"]
         same = [k for k in ("same_fit", "same_policy", "same_dynamics") if rec.get(k)]
@@ -163,4 +221,7 @@ def describe(model: str, result: dict) -> str:
                      f"  DIFFERS from the live learner's final fit ({', '.join(differ)})")
         if same and differ:
             lines.append(f"  (matching: {', '.join(same)})")
+        if rec["ignored"]:
+            lines.append(f"  ({rec['ignored']} recorded estimates or diagnostics that break the "
+                         "contract left out)")
     return "\n".join(lines)

@@ -1,13 +1,22 @@
-"""``imitation-ros bag repair``: rebuild a valid bag from what survives of a killed recording.
+"""``imitation-ros bag repair``: rebuild a valid bag from what survives of a killed recording
+or a damaged file.
 
 A recorder killed with SIGKILL leaves an MCAP file without its summary and footer, possibly cut
-in the middle of a record, and no metadata.yaml. The records before the cut are intact: repair
-streams them in order and stops at the first truncated or corrupt record (a chunk is kept whole
-or not at all, its CRC checked). It keeps the header's profile, the schemas, the channels with
-their metadata, the messages, metadata records and attachments, and writes a new chunked,
-indexed MCAP with a summary through the bag writer's
-:class:`~imitation_ros.bags.writer.BagFileWriter`, and for a rosbag2 directory also
-metadata.yaml (:mod:`imitation_ros.bags.format`), both from the repaired content.
+in the middle of a record, and no metadata.yaml. Repair reads the records in order through
+:mod:`imitation_ros.bags.mcapfile` (every length checked against the file, every chunk
+decompressed only up to its stated size and the chunk limit, its CRC checked): a chunk is kept
+whole or not at all. Where a record cannot be read (cut off, corrupt, or a chunk larger than the
+limit), reading resumes at the next intact chunk after it, so damage in the middle of a file
+costs only what it hit; every unreadable byte range is reported, with the reason. Messages whose
+channel record was lost are dropped (and counted), unless the file's summary survived to name
+it.
+
+It keeps the header's profile, the schemas, the channels with their metadata, the messages,
+metadata records and attachments, and writes a new chunked, indexed MCAP with a summary through
+the bag writer's :class:`~imitation_ros.bags.writer.BagFileWriter`, and for a rosbag2 directory
+also metadata.yaml (:mod:`imitation_ros.bags.format`), both from the repaired content. It exits
+0 whenever it wrote a valid bag, however little of the input survived (the report says how
+much, and what was lost).
 
 The input is never changed unless ``--in-place`` is given; then each file is replaced
 atomically (written beside it, then renamed over it).
@@ -18,25 +27,32 @@ from __future__ import annotations
 import itertools
 import os
 import shutil
-import struct
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
-import zstandard
-from mcap.exceptions import EndOfFile, McapError
-from mcap.records import Attachment, Channel, Chunk, Header, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Attachment, Channel, Chunk, Footer, Message, Metadata, Schema
+from mcap.summary import Summary
 from mcap.writer import CompressionType
 
 from imitation_ros import __version__
 from imitation_ros.bags.format import (
     DEFAULT_CHUNK_SIZE,
+    MAX_CUSTOM_DATA,
     METADATA_FILE,
     ROSBAG2_RECORD,
     FileSummary,
     bagfile_information,
     metadata_yaml,
+)
+from imitation_ros.bags.mcapfile import (
+    PREFIX,
+    Damaged,
+    McapFile,
+    chunk_data,
+    chunk_limit,
+    chunk_records,
+    parse,
 )
 from imitation_ros.bags.reader import BagError, bag_metadata, mcap_files
 from imitation_ros.bags.writer import BagFileWriter
@@ -45,8 +61,8 @@ from imitation_ros.errors import UserError
 #: The chunk compressions MCAP names; the repaired file keeps the input's (zstd if unknown).
 _COMPRESSIONS = {"": CompressionType.NONE, "zstd": CompressionType.ZSTD,
                  "lz4": CompressionType.LZ4}
-#: What damaged data makes the mcap library (or its decompressors) raise.
-_DAMAGE = (McapError, ValueError, struct.error, zstandard.ZstdError, RuntimeError)
+#: How many unreadable byte ranges a report names one by one.
+_SHOWN_RANGES = 3
 
 
 @dataclass
@@ -56,9 +72,9 @@ class FileReport:
     source: Path
     content: FileSummary         # named as the file is in the repaired bag
     bytes_total: int
-    bytes_intact: int = 0        # every record up to this offset was read and kept
-    complete: bool = False       # the footer was reached: nothing was lost
-    stopped_by: str = ""         # why reading stopped early
+    #: (first byte, byte where reading resumed or the file ended, why): what could not be read
+    unreadable: list[tuple[int, int, str]] = field(default_factory=list)
+    complete: bool = False       # the file was closed: its summary and footer are intact
     dropped: int = 0             # messages whose channel record did not survive
 
     @property
@@ -69,38 +85,42 @@ class FileReport:
     def messages(self) -> int:
         return self.content.message_count
 
+    @property
+    def bytes_intact(self) -> int:
+        """Every record before this offset was read and kept."""
+        return self.unreadable[0][0] if self.unreadable else self.bytes_total
+
+    @property
+    def stopped_by(self) -> str:
+        """Why the first unreadable range could not be read ("" if none)."""
+        return self.unreadable[0][2] if self.unreadable else ""
+
     def summary(self) -> str:
         kept = f"{self.name}: {self.messages} messages kept"
-        if self.complete:
+        if self.complete and not self.unreadable and not self.dropped:
             return f"{kept} (the file was complete)"
-        dropped = f", {self.dropped} messages without a channel dropped" if self.dropped else ""
-        if self.bytes_intact == self.bytes_total:
-            return f"{kept}; the file ends without its summary (not closed){dropped}"
-        lost = f"{self.bytes_total - self.bytes_intact} of {self.bytes_total} bytes unreadable"
-        return f"{kept}; {lost} after byte {self.bytes_intact} ({self.stopped_by}){dropped}"
-
-
-class _ExactReads:
-    """A file that raises on a short read: the mcap reader takes a short read for data, so a
-    record cut by truncation would otherwise come back silently shortened."""
-
-    def __init__(self, stream):
-        self.stream, self.position = stream, 0
-
-    def read(self, size: int) -> bytes:
-        data = self.stream.read(size)
-        if len(data) < size:
-            raise EndOfFile(f"truncated at byte {self.position + len(data)}")
-        self.position += size
-        return data
+        notes = [f"bytes {start} to {end} of {self.bytes_total} unreadable ({why})"
+                 for start, end, why in self.unreadable[:_SHOWN_RANGES]]
+        if len(self.unreadable) > _SHOWN_RANGES:
+            lost = sum(end - start for start, end, _ in self.unreadable[_SHOWN_RANGES:])
+            notes.append(f"{len(self.unreadable) - _SHOWN_RANGES} more unreadable ranges "
+                         f"({lost} bytes)")
+        if not self.complete:
+            notes.append("the file has no readable summary (not closed)")
+        if self.dropped:
+            notes.append(f"{self.dropped} message{'s' * (self.dropped != 1)} without a channel "
+                         "dropped")
+        return "; ".join([kept, *notes])
 
 
 class _Rewriter:
     """Copies records into a new bag file, renumbering schemas and channels as it registers
-    them."""
+    them; ``known`` (the input's summary, if it survived) names channels whose own records were
+    lost."""
 
-    def __init__(self, file: BagFileWriter, report: FileReport):
+    def __init__(self, file: BagFileWriter, report: FileReport, known: Summary | None):
         self.file, self.report = file, report
+        self.known = known or Summary()
         self.schemas: dict[int, Schema] = {}
         self.schema_ids: dict[int, int] = {}
         self.channel_ids: dict[int, int] = {}
@@ -110,13 +130,20 @@ class _Rewriter:
             self.schema_ids[record.id] = self.file.add_schema(record.name, record.encoding,
                                                               record.data)
             self.schemas[record.id] = record
-        elif isinstance(record, Channel) and record.id not in self.channel_ids and \
-                (record.schema_id == 0 or record.schema_id in self.schema_ids):
-            schema = self.schemas.get(record.schema_id)
-            self.channel_ids[record.id] = self.file.add_channel(
-                record.topic, self.schema_ids.get(record.schema_id, 0),
-                schema.name if schema else "", record.message_encoding, dict(record.metadata))
+        elif isinstance(record, Channel) and record.id not in self.channel_ids:
+            if record.schema_id and record.schema_id not in self.schema_ids and \
+                    record.schema_id in self.known.schemas:
+                self.copy(self.known.schemas[record.schema_id])
+            if record.schema_id == 0 or record.schema_id in self.schema_ids:
+                schema = self.schemas.get(record.schema_id)
+                self.channel_ids[record.id] = self.file.add_channel(
+                    record.topic, self.schema_ids.get(record.schema_id, 0),
+                    schema.name if schema else "", record.message_encoding,
+                    dict(record.metadata))
         elif isinstance(record, Message):
+            if record.channel_id not in self.channel_ids and \
+                    record.channel_id in self.known.channels:
+                self.copy(self.known.channels[record.channel_id])
             if record.channel_id not in self.channel_ids:
                 self.report.dropped += 1
                 return
@@ -133,29 +160,34 @@ class _Rewriter:
 def repair_file(source: Path, target: Path, name: str | None = None,
                 custom_data: dict | None = None) -> FileReport:
     """Write to ``target`` a valid MCAP holding every record of ``source`` that survived;
-    ``custom_data`` goes into its rosbag2 record."""
-    bytes_total = source.stat().st_size
-    with open(source, "rb") as raw:
-        stream = _ExactReads(raw)
-        records = StreamReader(stream, emit_chunks=True, validate_crcs=True,
-                               record_size_limit=bytes_total).records
+    ``custom_data`` goes into its rosbag2 record. Chunks are read up to
+    :func:`~imitation_ros.bags.mcapfile.chunk_limit`."""
+    try:
+        mcap = McapFile(source, chunk_limit())
+    except OSError as exc:
+        raise UserError(f"{source}: cannot be read: {exc.strerror or exc}") from None
+    with mcap:
         try:
-            header = next(records)
-        except (StopIteration, *_DAMAGE) as exc:
+            header, data_start = mcap.header()
+        except Damaged as exc:
             raise UserError(f"{source}: not an MCAP file, or its header did not survive "
-                            f"({exc or 'the file is empty'})") from None
-        if not isinstance(header, Header):
-            raise UserError(f"{source}: not an MCAP file (it does not start with a header)")
-        report = FileReport(source, FileSummary(name or target.name), bytes_total)
-        intact = _intact_records(records, report, stream)
+                            f"({exc})") from None
+        try:
+            known = mcap.summary()
+            data_end = mcap.footer()[1].summary_start if known else mcap.size
+        except Damaged:         # a killed recording's, or damaged: the records must do
+            known, data_end = None, mcap.size
+        report = FileReport(source, FileSummary(name or target.name), mcap.size,
+                            complete=known is not None)
+        intact = _intact_records(mcap, data_start, data_end, report)
         first = list(itertools.islice(intact, 1))
         compression = first[0].compression if first and isinstance(first[0], Chunk) else ""
         with open(target, "wb") as out:
             file = BagFileWriter(
                 out, report.content, DEFAULT_CHUNK_SIZE,
                 _COMPRESSIONS.get(compression, CompressionType.ZSTD), profile=header.profile,
-                library=f"imitation_ros {__version__} bag repair of: {header.library}")
-            rewriter = _Rewriter(file, report)
+                library=f"imitation_ros {__version__} bag repair of: {header.library[:200]}")
+            rewriter = _Rewriter(file, report, known)
             for record in itertools.chain(first, intact):
                 rewriter.copy(record)
             file.finish(custom_data)
@@ -164,30 +196,54 @@ def repair_file(source: Path, target: Path, name: str | None = None,
     return report
 
 
-def _intact_records(records, report: FileReport, stream: _ExactReads):
-    """The records up to the first damaged one (each chunk, then what it holds)."""
-    while True:
+def _intact_records(mcap: McapFile, offset: int, data_end: int, report: FileReport):
+    """The records from byte ``offset`` on that can be read (each chunk, then what it holds),
+    up to the footer; each unreadable stretch goes into ``report``, and reading resumes at the
+    next intact chunk after it (with none, the stretch ends at ``data_end``, where the summary
+    starts if it survived)."""
+    while offset < mcap.size:
         try:
-            record = next(records)
-            inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else []
-        except StopIteration:
-            report.complete, report.bytes_intact = True, stream.position
+            opcode, body = mcap.record(offset)
+            record = parse(opcode, body, offset)
+            if isinstance(record, Chunk):
+                data = chunk_data(record, mcap.limit, offset)
+                for _ in chunk_records(data, offset):      # the whole chunk, or none of it
+                    pass
+        except Damaged as exc:
+            resume = mcap.find_chunk(offset + 1)
+            if resume is None:
+                end = data_end if offset < data_end else mcap.size
+                report.unreadable.append((offset, end, str(exc)))
+                return
+            report.unreadable.append((offset, resume, str(exc)))
+            offset = resume
+            continue
+        if isinstance(record, Footer):
             return
-        except _DAMAGE as exc:
-            report.stopped_by = str(exc) or type(exc).__name__
-            return
-        report.bytes_intact = stream.position
-        yield record
-        yield from inner
+        if record is not None:
+            yield record
+        if isinstance(record, Chunk):
+            yield from chunk_records(data, offset)
+        offset += PREFIX.size + len(body)
 
 
 def _custom_data(bag: Path) -> dict:
-    """custom_data of the input's metadata.yaml, if it has a readable one."""
+    """The custom_data of the input's metadata.yaml, if it has a readable one: rosbag2's
+    string pairs, up to MAX_CUSTOM_DATA characters (YAML aliases let a small file stand for
+    far more)."""
     try:
         info = bag_metadata(bag) or {}
-        return dict(info.get("custom_data") or {})
-    except (BagError, TypeError, ValueError, AttributeError):
+    except BagError:
         return {}
+    data = info.get("custom_data")
+    kept, budget = {}, MAX_CUSTOM_DATA
+    for key, value in (data.items() if isinstance(data, dict) else ()):
+        if isinstance(key, str) and isinstance(value, str):
+            budget -= len(key) + len(value)
+            if budget < 0:
+                break
+            kept[key] = value
+    return kept
 
 
 # -- whole bags ---------------------------------------------------------------------------------
@@ -210,6 +266,8 @@ def repair(source: str | Path, target: str | Path | None = None,
         raise UserError(f"{target} already exists; repair never overwrites (choose --out)")
     if source.is_dir():
         return _repair_directory(source, target, in_place)
+    if not source.is_file():        # (a FIFO would block the read, a device never end)
+        raise UserError(f"{source}: not a bag directory or a file")
     return [_replace_atomically(target, lambda tmp: repair_file(source, tmp, target.name))]
 
 

@@ -1,5 +1,6 @@
-"""Writing rosbag2 bags: a directory with one MCAP file and metadata.yaml, laid out the way
-rosbag2's MCAP storage (Jazzy) writes them, so ``ros2 bag info/play`` and Foxglove open it.
+"""Writing rosbag2 bags: a directory with MCAP files (one, or several for a split bag) and
+metadata.yaml, laid out the way rosbag2's MCAP storage (Jazzy) writes them, so
+``ros2 bag info/play`` and Foxglove open it.
 
 :class:`BagFileWriter` writes one MCAP file and keeps its summary; :class:`BagWriter` (the
 directory) and :mod:`imitation_ros.bags.repair` both write through it. No ROS context is needed:
@@ -28,10 +29,14 @@ from imitation_ros.bags.format import (
     load_profiles,
     metadata_yaml,
     rosbag2_qos,
+    split_file_name,
 )
 
 #: BagWriter's ``compression`` choices.
 COMPRESSIONS = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD}
+#: A message record's bytes besides its data (opcode, length, channel, sequence, two times),
+#: and its message index entry: what a message adds to a file, uncompressed.
+MESSAGE_OVERHEAD = 9 + 22 + 16
 
 
 class BagFileWriter:
@@ -100,6 +105,10 @@ class BagFileWriter:
                        data: bytes) -> None:
         self._mcap.add_attachment(create_time, log_time, name, media_type, data)
 
+    def flush(self) -> None:
+        """Write the open chunk (if it holds a message) and everything buffered to the file."""
+        self._mcap.flush()
+
     def finish(self, custom_data: dict | None = None) -> dict:
         """Write rosbag2's metadata record, then the summary, indexes and footer; returns the
         bag information of this file (``custom_data`` included) as stored in the record."""
@@ -116,26 +125,54 @@ class BagWriter:
     ``chunk_size`` bounds the uncompressed chunks (a chunk is closed once it exceeds it, so every
     chunk holds at least one message and is larger than any message in it); ``compression`` is
     ``"none"`` (rosbag2's default) or ``"zstd"``. ``custom_data`` goes into metadata.yaml.
+
+    ``max_bag_size`` > 0 splits the bag as rosbag2's ``--max-bag-size`` does: once a file holds
+    that many bytes (its summary comes after), the next message starts the next file,
+    ``<bag>_1.mcap``, ``<bag>_2.mcap``, ..., with every topic and metadata record again. A file
+    has its header and metadata records on disk as soon as it starts, so a SIGKILL at any time
+    leaves files that ``bag repair`` reads; :meth:`flush` puts the open chunk there too.
     """
 
     def __init__(self, path: Path | str, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                 compression: str = "none", custom_data: dict[str, str] | None = None):
+                 compression: str = "none", custom_data: dict[str, str] | None = None,
+                 max_bag_size: int = 0):
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, "
                              f"got {compression!r}")
         if chunk_size < 1:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
+        if max_bag_size < 0:
+            raise ValueError(f"max_bag_size must be 0 (no split) or positive, got {max_bag_size}")
         self.path = Path(path)
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise FileExistsError(f"bag directory {self.path} already exists and is not empty")
         self.path.mkdir(parents=True, exist_ok=True)
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
-        self.file_name = f"{self.path.name}_0.mcap"
-        self._stream = open(self.path / self.file_name, "wb")
-        self._file = BagFileWriter(self._stream, FileSummary(self.file_name), chunk_size,
-                                   COMPRESSIONS[compression])
-        self._channels: dict[str, int] = {}
+        self.chunk_size, self.compression = chunk_size, COMPRESSIONS[compression]
+        self.max_bag_size = max_bag_size
+        self._topics: dict[str, tuple] = {}       # BagFileWriter.add_topic's arguments, by topic
+        self._records: list[tuple[str, dict[str, str]]] = []
+        self._closed_files: list[FileSummary] = []
+        self._closed_bytes = 0
         self.closed = False
+        self._start_file()
+
+    def _start_file(self) -> None:
+        name = split_file_name(self.path.name, len(self._closed_files))
+        # the file gets its name once its header is in it: a SIGKILL never leaves an empty
+        # .mcap (which bag repair could not take for one) beside the others
+        starting = self.path / f".{name}.starting"
+        self._stream = open(starting, "wb")
+        self._file = BagFileWriter(self._stream, FileSummary(name), self.chunk_size,
+                                   self.compression)
+        self._channels = {topic: self._file.add_topic(topic, *spec)
+                          for topic, spec in self._topics.items()}
+        for record in self._records:
+            self._file.add_metadata(*record)
+        self._stream.flush()
+        os.replace(starting, self.path / name)
+        self._written = self._stream.tell()     # bytes in the file (the open chunk not yet)
+        self._open_chunk = 0                    # estimated bytes of the open chunk
 
     # -- topics and messages ---------------------------------------------------------------------
     def add_topic(self, topic: str, msgtype: str, offered_qos=(),
@@ -151,9 +188,9 @@ class BagWriter:
             raise ValueError(f"topic {topic!r} is already in the bag")
         msgtype = full_type_name(msgtype)
         digest = type_hash(msgtype) if topic_type_hash is None else topic_type_hash
-        self._channels[topic] = self._file.add_topic(
-            topic, msgtype, message_definition(msgtype), digest,
-            [rosbag2_qos(profile) for profile in offered_qos])
+        self._topics[topic] = (msgtype, message_definition(msgtype), digest,
+                               [rosbag2_qos(profile) for profile in offered_qos])
+        self._channels[topic] = self._file.add_topic(topic, *self._topics[topic])
 
     def has_topic(self, topic: str) -> bool:
         return topic in self._channels
@@ -162,29 +199,70 @@ class BagWriter:
               sequence: int = 0) -> None:
         """One serialized message. ``log_time``: when it was received, ``publish_time``: when it
         was sent (defaults to ``log_time``), both in nanoseconds since the epoch."""
+        if self.max_bag_size and self._file.summary.message_count and \
+                self._written + self._open_chunk >= self.max_bag_size:
+            self._finish_file()
+            self._start_file()
         self._file.write(self._channels[topic], data, log_time,
                          log_time if publish_time is None else publish_time, sequence)
+        self._open_chunk += MESSAGE_OVERHEAD + len(data)
+        self._count_written()
+
+    def _count_written(self) -> None:
+        written = self._stream.tell()
+        if written != self._written:        # the open chunk went into the file
+            self._written, self._open_chunk = written, 0
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
-        """An MCAP metadata record (string key-value pairs), e.g. the run's configuration."""
-        self._file.add_metadata(name, data)
+        """An MCAP metadata record (string key-value pairs), e.g. the run's configuration; in
+        every file of a split bag, and on disk at once."""
+        record = (name, {str(k): str(v) for k, v in data.items()})
+        self._records.append(record)
+        self._file.add_metadata(*record)
+        self._stream.flush()
+        self._count_written()
+
+    def flush(self) -> None:
+        """Close the open chunk and write everything so far to the file (not fsync: what a
+        SIGKILL would lose, not a power cut). Nothing once the bag is closed."""
+        if self.closed:
+            return
+        self._file.flush()
+        self._count_written()
 
     @property
     def message_count(self) -> int:
-        return self._file.summary.message_count
+        return sum(f.message_count for f in self._closed_files) + self._file.summary.message_count
+
+    @property
+    def size(self) -> int:
+        """The bag's bytes so far: its files, the open chunk estimated uncompressed."""
+        return self._closed_bytes + self._written + self._open_chunk
+
+    @property
+    def files(self) -> list[str]:
+        """The names of the bag's MCAP files so far."""
+        return [f.path for f in self._closed_files] + [self._file.summary.path]
 
     # -- closing ---------------------------------------------------------------------------------
+    def _finish_file(self) -> None:
+        try:
+            self._file.finish(self.custom_data)
+            self._closed_bytes += self._stream.tell()
+        finally:
+            self._stream.close()
+        self._closed_files.append(self._file.summary)
+
     def close(self) -> None:
         """Write the summary and indexes, then metadata.yaml. Safe to call twice."""
         if self.closed:
             return
         self.closed = True
-        try:
-            info = self._file.finish(self.custom_data)
-        finally:
-            self._stream.close()
+        self._finish_file()
         temporary = self.path / f".{METADATA_FILE}.tmp"
-        temporary.write_text(metadata_yaml(info), encoding="utf-8")
+        temporary.write_text(metadata_yaml(bagfile_information(self._closed_files,
+                                                               self.custom_data)),
+                             encoding="utf-8")
         os.replace(temporary, self.path / METADATA_FILE)
 
     def __enter__(self) -> "BagWriter":
@@ -192,4 +270,3 @@ class BagWriter:
 
     def __exit__(self, *exc) -> None:
         self.close()
-

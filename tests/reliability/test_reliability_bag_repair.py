@@ -77,30 +77,38 @@ def complete_chunk_messages(chunks, cut):
 
 
 def check_repaired(bag, expected):
-    """The repaired bag holds exactly the first ``expected`` messages, and every reader agrees."""
+    """The repaired bag holds exactly the first ``expected`` messages (or, given a list, the
+    messages of those indices), and every reader agrees."""
+    kept = list(range(expected)) if isinstance(expected, int) else expected
     mcap_file, = bag.glob("*.mcap")
     with open(mcap_file, "rb") as stream:
         reader = make_reader(stream)          # the seeking reader: needs summary and indexes
         summary = reader.get_summary()
-        assert summary is not None and summary.statistics.message_count == expected
-        assert expected == 0 or summary.chunk_indexes
+        assert summary is not None and summary.statistics.message_count == len(kept)
+        assert not kept or summary.chunk_indexes
         assert reader.get_header().profile == "ros2"
         times = [m.log_time for _, _, m in reader.iter_messages(log_time_order=True)]
         metadata = {m.name: m.metadata for m in reader.iter_metadata()}
-    assert times == list(range(1, expected + 1))
+    assert times == [i + 1 for i in kept]
     assert metadata["imitation_ros/run"] == {"config": "{\"seed\": 3}"}
     with RosbagsReader(bag) as bag_reader:          # an independent reader, on the directory
         decoded = [(connection.topic, TYPESTORE.deserialize_cdr(raw, connection.msgtype))
                    for connection, _, raw in bag_reader.messages()]
         qos = {c.topic: c.ext.offered_qos_profiles for c in bag_reader.connections}
-    assert len(decoded) == expected
-    for i, (topic, msg) in enumerate(decoded):
+    assert len(decoded) == len(kept)
+    for i, (topic, msg) in zip(kept, decoded):
         assert topic == message(i)[0]
         assert (msg.data == f"message {i}") if topic == "chatter" else (msg.data[0] == i)
     assert all(len(profiles) == 1 and profiles[0].depth == 1000 for profiles in qos.values())
     ours = BagReader(bag)
-    assert ours.message_count == expected
-    assert sum(t.message_count for t in ours.topics.values()) == expected
+    assert ours.message_count == len(kept)
+    assert sum(t.message_count for t in ours.topics.values()) == len(kept)
+
+
+def outside(chunk):
+    """The indices of the messages not in ``chunk`` (log time i + 1 is message i)."""
+    return [i for i in range(N_MESSAGES)
+            if not chunk.message_start_time <= i + 1 <= chunk.message_end_time]
 
 
 def test_intact_bag_repairs_to_the_same_messages(recorded, tmp_path):
@@ -144,15 +152,41 @@ def test_truncated_bag_keeps_every_message_of_complete_chunks(recorded, tmp_path
     print("messages kept by cut offset:", kept, "of", N_MESSAGES, "in", size, "bytes")
 
 
-def test_a_corrupt_chunk_ends_what_is_kept(recorded, tmp_path):
+def test_a_corrupt_chunk_costs_only_itself(recorded, tmp_path):
     _, mcap_file, chunks = recorded
     bag = killed_copy(recorded, tmp_path, mcap_file.stat().st_size)
     damaged = bytearray((bag / mcap_file.name).read_bytes())
     damaged[chunks[2].chunk_start_offset + chunks[2].chunk_length - 20] ^= 0xFF
     (bag / mcap_file.name).write_bytes(bytes(damaged))
     report, = repair(bag, tmp_path / "out")
-    assert "crc" in report.stopped_by.lower()
-    check_repaired(tmp_path / "out", complete_chunk_messages(chunks, chunks[2].chunk_start_offset))
+    assert "crc" in report.stopped_by.lower() and report.complete
+    # reading resumed at the next chunk
+    assert [(start, end) for start, end, _ in report.unreadable] == \
+        [(chunks[2].chunk_start_offset, chunks[3].chunk_start_offset)]
+    check_repaired(tmp_path / "out", outside(chunks[2]))
+
+
+@pytest.mark.parametrize("corrupt, lost", [(lambda length: 2 ** 60, True),
+                                           (lambda length: length - 100, True),
+                                           (lambda length: length + 100, False)],
+                         ids=["past the file", "shorter", "longer, within the file"])
+def test_a_corrupted_chunk_length_costs_at_most_that_chunk(recorded, tmp_path, capsys, corrupt,
+                                                           lost):
+    """The length field of the third chunk overwritten: one that runs past the file or cuts
+    the chunk's own fields short loses that chunk; one that swallows the start of the records
+    after it (message indexes, padding to the chunk) loses those, which repair does not need."""
+    _, mcap_file, chunks = recorded
+    bag = killed_copy(recorded, tmp_path, mcap_file.stat().st_size)
+    damaged = bytearray((bag / mcap_file.name).read_bytes())
+    field = slice(chunks[2].chunk_start_offset + 1, chunks[2].chunk_start_offset + 9)
+    damaged[field] = corrupt(int.from_bytes(damaged[field], "little")).to_bytes(8, "little")
+    (bag / mcap_file.name).write_bytes(bytes(damaged))
+    assert main(["bag", "repair", str(bag), "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    # where reading stopped: at the chunk, or 100 bytes into what follows it
+    start = chunks[2].chunk_start_offset + (0 if lost else chunks[2].chunk_length + 100)
+    assert f"bytes {start} to {chunks[3].chunk_start_offset} of" in out, out
+    check_repaired(tmp_path / "out", outside(chunks[2]) if lost else N_MESSAGES)
 
 
 def test_bare_compressed_mcap_file(tmp_path):

@@ -106,9 +106,11 @@ def test_recorder_refuses_an_existing_bag(nodes, tmp_path):
     assert "already exists" in error and "Traceback" not in error and len(error.splitlines()) == 1
 
 
-def write_stream_bag(path, n, spacing_ns=500_000):
-    """mentor/state 0..n-1 (more than one publisher depth when n > 1000) and the map."""
-    with BagWriter(path) as writer:
+def write_stream_bag(path, n, spacing_ns=500_000, max_bag_size=0):
+    """mentor/state 0..n-1 (more than one publisher depth when n > 1000) and the map, split
+    into files of ``max_bag_size`` bytes if given."""
+    with BagWriter(path, chunk_size=4096 if max_bag_size else 768 * 1024,
+                   max_bag_size=max_bag_size) as writer:
         writer.add_topic("/map", "nav_msgs/msg/OccupancyGrid", [contract.MAP.qos])
         writer.add_topic("/mentor/state", "std_msgs/msg/Int64MultiArray",
                          [contract.MENTOR_STATE.qos])
@@ -119,11 +121,13 @@ def write_stream_bag(path, n, spacing_ns=500_000):
     return path
 
 
-@pytest.mark.parametrize("rate", [0.0, 5.0])
-def test_replayer_delivers_every_message_in_order(ros, nodes, tmp_path, rate):
+@pytest.mark.parametrize("rate, max_bag_size", [(0.0, 0), (5.0, 0), (0.0, 32 * 1024)],
+                         ids=["as fast as acknowledged", "5 x recorded", "split bag"])
+def test_replayer_delivers_every_message_in_order(ros, nodes, tmp_path, rate, max_bag_size):
     node, executor = ros
     n = 1500 if rate == 0 else 300
-    bag = write_stream_bag(tmp_path / "bag", n)
+    bag = write_stream_bag(tmp_path / "bag", n, max_bag_size=max_bag_size)
+    assert len(list(bag.glob("*.mcap"))) >= (4 if max_bag_size else 1)
     received, grids = [], []
     # DDS gives a publisher no backpressure from a keep-last reader that falls behind: the
     # subscriber's queue must hold what it has not taken yet

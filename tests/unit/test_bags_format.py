@@ -48,6 +48,7 @@ from imitation_ros.bags.format import (
     load_profiles,
     rosbag2_qos,
 )
+from imitation_ros.bags.repair import repair
 from imitation_ros.ros import contract
 from imitation_ros.ros.qos import qos_from_dict
 
@@ -236,21 +237,85 @@ def test_round_trip_with_our_reader(bag):
 @given(st.lists(st.tuples(st.integers(0, 2 ** 40), st.lists(st.integers(-2 ** 63, 2 ** 63 - 1),
                                                             max_size=20)),
                 min_size=1, max_size=60),
-       st.sampled_from(["none", "zstd"]), st.integers(64, 4096))
+       st.sampled_from(["none", "zstd"]), st.integers(64, 4096), st.sampled_from([0, 512, 4096]))
 @settings(max_examples=25, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture])
 def test_any_messages_round_trip_sorted_by_log_time(tmp_path_factory, items, compression,
-                                                    chunk_size):
+                                                    chunk_size, max_bag_size):
+    """Written in any order, into one file or split into several: read back in log-time order
+    (ties in the order written), across the files."""
     path = tmp_path_factory.mktemp("h") / "bag"
-    with BagWriter(path, compression=compression, chunk_size=chunk_size) as writer:
+    with BagWriter(path, compression=compression, chunk_size=chunk_size,
+                   max_bag_size=max_bag_size) as writer:
         writer.add_topic("a", "std_msgs/msg/Int64MultiArray", [RELIABLE])
         for t, data in items:
             writer.write("a", serialize_message(Int64MultiArray(data=data)), log_time=t)
+    reader = BagReader(path)
     read = [(m.log_time, list(deserialize_message(m.data, Int64MultiArray).data))
-            for m in BagReader(path).messages()]
+            for m in reader.messages()]
     assert read == sorted(items, key=lambda item: item[0])
-    with RosbagsReader(path) as reader:
-        assert [t for _, t, _ in reader.messages()] == sorted(t for t, _ in items)
+    assert len(reader.files) == 1 or max_bag_size
+    with RosbagsReader(path) as reader:          # (which reads a split bag file after file)
+        times = [t for _, t, _ in reader.messages()]
+    assert sorted(times) == sorted(t for t, _ in items) and (max_bag_size or times == sorted(times))
+
+
+def test_a_split_bag_as_rosbag2_splits_one(tmp_path):
+    """max_bag_size: files `<bag>_0.mcap`, `<bag>_1.mcap`, ... each a bag of its own (every
+    topic known when it began, every metadata record), listed in metadata.yaml."""
+    path = tmp_path / "split"
+    with BagWriter(path, chunk_size=1024, max_bag_size=8192) as writer:
+        writer.add_metadata("imitation_ros/run", {"config": "{}"})
+        writer.add_topic("a", "std_msgs/msg/Int64MultiArray", [RELIABLE])
+        for i in range(400):
+            if i == 200:
+                writer.add_topic("b", "std_msgs/msg/Int64MultiArray", [RELIABLE])
+            # b's messages are logged earlier than a's: the files overlap in time
+            topic, t = ("a", 1000 + i) if i < 200 or i % 2 else ("b", 500 + i)
+            writer.write(topic, serialize_message(Int64MultiArray(data=[i])), log_time=t)
+        assert writer.files == [f"split_{i}.mcap" for i in range(len(writer.files))]
+    info = yaml.safe_load((path / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    names = info["relative_file_paths"]
+    assert len(names) >= 4 and [f["path"] for f in info["files"]] == names
+    assert sorted(p.name for p in path.iterdir()) == sorted([*names, "metadata.yaml"])
+    assert info["message_count"] == 400 == sum(f["message_count"] for f in info["files"])
+    for name in names[:-1]:     # over by a message at most, then the summary (8 KiB at most)
+        assert 8192 <= (path / name).stat().st_size < 8192 + 1024 + 8192
+    for name in names:
+        single = BagReader(path / name)
+        assert single.metadata["imitation_ros/run"] == {"config": "{}"}
+        assert "a" in single.topics
+    assert "b" in BagReader(path / names[-1]).topics
+    reader = BagReader(path)
+    times = [m.log_time for m in reader.messages()]
+    assert len(times) == 400 and times == sorted(times)
+    with RosbagsReader(path) as rosbags:
+        assert {c.topic: c.msgcount for c in rosbags.connections} == {"a": 300, "b": 100}
+
+
+def test_the_header_is_on_disk_at_once_and_flush_writes_the_open_chunk(tmp_path):
+    """What a SIGKILL leaves of a bag being written: a file that `bag repair` reads, with every
+    message written before the last flush."""
+    writer = BagWriter(tmp_path / "bag")
+    writer.add_metadata("imitation_ros/run", {"config": "{}"})
+
+    def repaired() -> BagReader:
+        copy = tmp_path / f"copy{len(list(tmp_path.iterdir()))}"
+        copy.mkdir()
+        (copy / "bag_0.mcap").write_bytes((tmp_path / "bag" / "bag_0.mcap").read_bytes())
+        repair(copy, copy.with_name(copy.name + ".repaired"))
+        return BagReader(copy.with_name(copy.name + ".repaired"))
+
+    assert repaired().metadata["imitation_ros/run"] == {"config": "{}"}
+    writer.add_topic("a", "std_msgs/msg/Int64MultiArray")
+    for i in range(10):
+        writer.write("a", serialize_message(Int64MultiArray(data=[i])), log_time=i + 1)
+    assert repaired().message_count == 0          # in the open chunk (768 KiB), in memory
+    writer.flush()
+    assert repaired().message_count == 10
+    writer.close()
+    writer.flush()                                # nothing once closed
+    assert BagReader(tmp_path / "bag").message_count == 10
 
 
 def test_a_message_larger_than_the_chunk_size_gets_an_indexed_chunk(tmp_path):
@@ -299,7 +364,7 @@ def test_reader_rejects_what_is_not_a_closed_bag(tmp_path):
     writer = BagWriter(tmp_path / "open")
     writer.add_topic("a", "std_msgs/msg/Int64MultiArray")
     writer.write("a", serialize_message(Int64MultiArray(data=[1])), 1)
-    writer._stream.flush()                   # a recording that was killed before closing
+    writer.flush()                           # a recording that was killed before closing
     with pytest.raises(BagError):
         BagReader(tmp_path / "open")
     writer.close()

@@ -7,6 +7,12 @@ subscribed once a publisher appears, with a QoS adapted to the offers as rosbag2
 enters the bag at its first message, with the QoS its publishers offer as DDS reports it.
 On SIGINT or SIGTERM the recorder takes what is still queued, then closes the bag (summary,
 indexes, metadata.yaml).
+
+What a SIGKILL can lose is bounded by size and by time: the file's header and the run's
+settings are on disk from the start, and the open chunk is written out once it exceeds
+``chunk_size`` and at least every ``chunk_seconds``. ``max_bag_size`` splits the bag into files
+of about that size; ``max_total_size`` stops the recording (the bag closed, the node still
+running) before the bag grows past it.
 """
 
 from __future__ import annotations
@@ -22,6 +28,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from imitation_ros.bags import (
     BagWriter,
+    DefinitionNotFound,
     message_class,
     message_definition,
     type_name_of,
@@ -45,11 +52,13 @@ class Recorder(Node):
         bag = self.params.bag or datetime.now().strftime("bags/rosbag2_%Y_%m_%d-%H_%M_%S")
         try:
             self.writer = BagWriter(bag, chunk_size=self.params.chunk_size,
-                                    compression=self.params.compression)
+                                    compression=self.params.compression,
+                                    max_bag_size=self.params.max_bag_size)
         except (OSError, ValueError) as exc:
             raise UserError(f"cannot create the bag: {exc}") from None
         if self.params.run_config:
             self.writer.add_metadata(METADATA_RECORD, {"config": self.params.run_config})
+        self.recorded: list = []      # the subscriptions
         self.waiting: list[str] = []
         for name in self.params.topics:
             topic = TOPICS.get(name)
@@ -59,6 +68,8 @@ class Recorder(Node):
                 self._subscribe(name, type_name_of(topic.msg_type), topic.qos)
         self.discovery = (self.create_timer(self.params.discovery_period, self._discover)
                           if self.waiting else None)
+        self.flusher = (self.create_timer(self.params.chunk_seconds, self.writer.flush)
+                        if self.params.chunk_seconds else None)
         self.get_logger().info(f"recording {len(self.params.topics)} topics to {bag}")
 
     def _subscribe(self, name: str, msgtype: str, qos: QoSProfile) -> None:
@@ -73,9 +84,12 @@ class Recorder(Node):
                                                 raw=True)
         # the bag keeps fully qualified names, as rosbag2 does
         subscription.callback = partial(self._on_message, subscription, msgtype, qos)
+        self.recorded.append(subscription)
 
     def _on_message(self, subscription, msgtype: str, qos: QoSProfile, data: bytes,
                     info: dict) -> None:
+        if self.writer.closed:      # stopped at max_total_size (a message already taken)
+            return
         topic = subscription.topic_name
         if not self.writer.has_topic(topic):
             self.writer.add_topic(topic, msgtype, self._offered_qos(topic, qos))
@@ -84,16 +98,33 @@ class Recorder(Node):
         # one: take what else is already queued on this subscription here.
         with subscription.handle:
             for _ in range(BATCH):
+                if self.writer.closed:
+                    break
                 taken = subscription.handle.take_message(subscription.msg_type, True)
                 if taken is None:
                     break
                 self._write(topic, *taken)
 
     def _write(self, topic: str, data: bytes, info: dict) -> None:
+        limit = self.params.max_total_size
+        if limit and self.writer.size + len(data) > limit:
+            self._stop_recording()
+            return
         received = info.get("received_timestamp") or self.get_clock().now().nanoseconds
         self.writer.write(topic, data, log_time=received,
                           publish_time=info.get("source_timestamp") or received,
                           sequence=info.get("publication_sequence_number") or 0)
+
+    def _stop_recording(self) -> None:
+        """At max_total_size: close the bag and take no more messages (the node keeps running
+        until it is stopped, as the run it records does)."""
+        self.get_logger().warning(f"the bag reached max_total_size ({self.params.max_total_size}"
+                                  " bytes): recording stopped")
+        self._stop_timers()
+        for subscription in self.recorded:      # (one taking a message now goes once it is done)
+            self.destroy_subscription(subscription)
+        self.recorded.clear()
+        self.close()
 
     def _offered_qos(self, topic: str, requested: QoSProfile) -> list[QoSProfile]:
         """The publishers' QoS as DDS reports it; DDS does not announce history and depth, so
@@ -111,28 +142,38 @@ class Recorder(Node):
             if topic not in known or not publishers:
                 continue
             self.waiting.remove(topic)
-            self._subscribe(topic, known[topic][0], _adapted_qos(publishers))
+            try:
+                self._subscribe(topic, known[topic][0], _adapted_qos(publishers))
+            except DefinitionNotFound as exc:      # a publisher's type, not installed here
+                self.get_logger().warning(f"not recording {topic}: {exc}")
         if not self.waiting:
             self.destroy_timer(self.discovery)
             self.discovery = None
 
     def on_shutdown(self) -> None:
         """Take the messages still queued (sent before the stop), then close the bag."""
-        if self.discovery is not None:
-            self.destroy_timer(self.discovery)
+        # (without timers, a turn of the executor that takes nothing means nothing is queued)
+        self._stop_timers()
         deadline = time.monotonic() + self.params.drain_timeout
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and not self.writer.closed:
             before = self.writer.message_count
             self.executor.spin_once(timeout_sec=0.05)
             if self.writer.message_count == before:
                 break
         self.close()
 
+    def _stop_timers(self) -> None:
+        for timer in (self.discovery, self.flusher):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self.discovery = self.flusher = None
+
     def close(self) -> None:
         if not self.writer.closed:
             self.writer.close()
+            files = self.writer.files
             self.get_logger().info(f"closed {self.writer.path}: {self.writer.message_count} "
-                                   "messages")
+                                   f"messages in {len(files)} file{'s' * (len(files) > 1)}")
 
     def destroy_node(self):
         self.close()        # after a failure too, so what was recorded stays readable

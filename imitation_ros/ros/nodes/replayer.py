@@ -15,13 +15,13 @@ import time
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import InvalidTopicNameException, ParameterUninitializedException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from imitation_ros.bags import BagReader, message_class
+from imitation_ros.bags import BagReader, DefinitionNotFound, message_class
 from imitation_ros.errors import UserError
 from imitation_ros.ros.qos import qos_from_dict
 from imitation_ros.ros.runtime import declare, run_node
@@ -46,7 +46,9 @@ class Replayer(Node):
                                                    read_only=True))
         if not self.params.bag:
             raise UserError("parameter 'bag' is required")
-        reader = BagReader(self.params.bag)     # a bad bag is a BagError, itself a UserError
+        # a bad bag is a BagError, itself a UserError; so is a chunk past max_chunk_bytes, here
+        # and while replaying
+        reader = BagReader(self.params.bag, max_chunk_bytes=self.params.max_chunk_bytes)
         try:
             wanted = self.get_parameter("topics").value
         except ParameterUninitializedException:     # declared by type only: not given
@@ -59,8 +61,12 @@ class Replayer(Node):
         for name in wanted:
             info = reader.topics[name]
             qos = self._replay_qos(name, info.offered_qos_profiles)
-            self.outputs[name] = (self.create_publisher(message_class(info.msgtype), name,
+            try:
+                self.outputs[name] = (self.create_publisher(message_class(info.msgtype), name,
                                                             qos), qos)
+            except (DefinitionNotFound, InvalidTopicNameException) as exc:
+                # (the bag names the topics and their types: anything)
+                raise UserError(f"{name[:200]}: {' '.join(str(exc).split())[:300]}") from None
         self.messages = reader.messages(wanted)
         self.pending = next(self.messages, None)
         self.unacked = dict.fromkeys(wanted, 0)
