@@ -170,7 +170,9 @@ def test_a_signal_stops_every_node_and_closes_the_bag(tmp_path, ros_context, sig
     assert not left, f"nodes left running: {left}"
     assert code == 128 + sig, _output(tmp_path)
     stdout = (tmp_path / "launch.out").read_text()
-    assert f"interrupted by {sig.name} at T=" in stdout, _output(tmp_path)
+    # (the launcher's own monitor may not have taken the first fit yet when the signal comes:
+    # then it says "before the learner's first estimate" instead of "at T=...")
+    assert f"interrupted by {sig.name} " in stdout, _output(tmp_path)
     assert "every node stopped cleanly" in stdout, _output(tmp_path)
     assert "Traceback" not in _output(tmp_path)
     assert (bag / "metadata.yaml").is_file() and (bag / RUN_FILE).is_file()

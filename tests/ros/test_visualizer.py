@@ -65,8 +65,12 @@ class Scene:
                                       RVIZ_DEFAULT_QOS)
 
     def wait_matched(self, alive) -> None:
+        """Until the visualizer listens to every input and its markers' publisher is known here
+        (the markers come once per change: one sent before that would be missed)."""
         assert spin_until(self.executor, lambda: all(p.get_subscription_count() >= 1
-                                                     for p in self.pubs.values()), WAIT, alive)
+                                                     for p in self.pubs.values()) and
+                          self.node.count_publishers(contract.POLICY_MARKERS.name) >= 1,
+                          WAIT, alive)
 
     def publish(self, name: str, msg) -> None:
         self.pubs[name].publish(msg)
