@@ -186,7 +186,7 @@ def recorded_outputs(reader, topics: dict, session) -> dict:
 
 
 def _fit_number(value) -> int:
-    """A diagnostics' fit number (0 for anything but a positive int: a forged one)."""
+    """A diagnostics' fit number, 0 for anything but an int (a forged one)."""
     return value if isinstance(value, int) and not isinstance(value, bool) else 0
 
 
