@@ -9,8 +9,15 @@
 - ``kill``: mentor_sim publishes ``steps`` steps, the recorder has them all, then it is killed
   with SIGKILL; ``imitation-ros bag repair`` rebuilds the bag; how many messages (and bytes of
   MCAP records) were lost, for each recorder ``chunk_size``.
+- ``flood``: a publisher floods mentor/state with garbage (another layout) as fast as it can
+  while em_learner learns: in free mode (mentor_sim at ``flood_rates`` Hz for ``flood_seconds``)
+  the share of the real steps the learner lost; in sync mode (the three nodes, the whole
+  protocol) steps lost and the run's speed against an unflooded one.
+- ``soak``: ``load`` at the top rate for ``soak_seconds`` (10 minutes in full): the learner's
+  resident memory at the start and after 1, 5 and 10 minutes.
 
-The tests (tests/test_reliability_load.py) run the same scenarios at reduced size.
+The tests (tests/reliability/test_reliability_load.py, test_reliability_streams.py) run the same
+scenarios at reduced size.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -25,9 +33,14 @@ from pathlib import Path
 from imitation_ros.ros.system import node_command
 
 QUICK = {"rates": [1000.0], "probe_seconds": 5.0, "seconds": 10.0, "kill_steps": 4000,
-         "chunk_sizes": [64 * 1024]}
+         "chunk_sizes": [64 * 1024], "flood_rates": [500.0], "flood_seconds": 5.0,
+         "flood_t_max": 1000, "soak_seconds": 20.0}
 FULL = {"rates": [1000.0, 2000.0, 3000.0, 1_000_000.0], "probe_seconds": 10.0, "seconds": 60.0,
-        "kill_steps": 20000, "chunk_sizes": [16 * 1024, 64 * 1024, 768 * 1024]}
+        "kill_steps": 20000, "chunk_sizes": [16 * 1024, 64 * 1024, 768 * 1024],
+        "flood_rates": [500.0, 1000.0], "flood_seconds": 10.0, "flood_t_max": 2000,
+        "soak_seconds": 600.0}
+#: The soak's memory samples: seconds into the run.
+SOAK_MARKS = (0, 60, 300, 600)
 #: A rate mentor_sim cannot reach: it steps as fast as it can.
 TOP_RATE = 1_000_000.0
 #: Before the kill the recorder must have every message: a rate it keeps up with.
@@ -37,6 +50,40 @@ STOP_TIMEOUT = 30.0
 #: An MCAP message record is its payload plus opcode, length, channel, sequence and two times.
 MESSAGE_RECORD_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
 STREAM_TOPICS = "topics:=[mentor/state, mentor/pose]"
+
+#: A flooding publisher, run as its own process (``python -c FLOODER TOPIC KIND SECONDS LIMIT``):
+#: messages of KIND ("bad_layout": the label of another layout; "step_jump": the contract's
+#: layout, steps far ahead) on mentor/state or observer/experience (TOPIC "mentor" or
+#: "observer") as fast as it can, once a subscriber matches, for SECONDS or LIMIT messages,
+#: whichever ends first; every second it prints how many it has sent and at what rate.
+FLOODER = """
+import sys, time, rclpy
+from imitation_ros.ros import contract
+who, kind, seconds, limit = sys.argv[1], sys.argv[2], float(sys.argv[3]), int(sys.argv[4])
+topic = {"mentor": contract.MENTOR_STATE, "observer": contract.OBSERVER_EXPERIENCE}[who]
+rclpy.init()
+node = rclpy.create_node("flooder")
+publisher = node.create_publisher(topic.msg_type, topic.name, topic.qos)
+msg = (contract.encode_mentor_state(10 ** 15, False, 0) if who == "mentor" else
+       contract.encode_experience(10 ** 15, False, 0, 0))
+if kind == "bad_layout":
+    msg.layout.dim[0].label = "flood"
+deadline = time.monotonic() + 30.0
+while publisher.get_subscription_count() < 1 and time.monotonic() < deadline:
+    time.sleep(0.01)
+sent, started, report = 0, time.monotonic(), 1.0
+while sent < limit and (elapsed := time.monotonic() - started) < seconds:
+    for _ in range(100):
+        publisher.publish(msg)
+    sent += 100
+    if elapsed >= report:
+        print(f"{sent} {sent / elapsed:.0f}", flush=True)
+        report += 1.0
+node.destroy_node()
+rclpy.shutdown()
+"""
+#: The most messages one flood sends.
+FLOOD_LIMIT = 5_000_000
 
 
 class Processes:
@@ -77,9 +124,10 @@ class Processes:
 
 
 class Watcher:
-    """A node here on mentor/state (and the learner's diagnostics), on a context of its own."""
+    """A node here on the learner's diagnostics and (``stream``) mentor/state, on a context of
+    its own."""
 
-    def __init__(self):
+    def __init__(self, stream: bool = True):
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
@@ -90,9 +138,10 @@ class Watcher:
         rclpy.init(context=self.context)
         self.monitor = RunMonitor(name="reliability_watcher", context=self.context)
         self.last_step, self.count = -1, 0
-        self.monitor.create_subscription(contract.MENTOR_STATE.msg_type,
-                                         contract.MENTOR_STATE.name, self._on_state,
-                                         contract.MENTOR_STATE.qos)
+        if stream:
+            self.monitor.create_subscription(contract.MENTOR_STATE.msg_type,
+                                             contract.MENTOR_STATE.name, self._on_state,
+                                             contract.MENTOR_STATE.qos)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.monitor)
 
@@ -238,6 +287,98 @@ def killed_recorder(steps: int, chunk_size: int, directory: Path) -> dict:
     }
 
 
+def flooder(seconds: float) -> list[str]:
+    """The command of a flooder of garbage on mentor/state for ``seconds`` (see FLOODER)."""
+    return [sys.executable, "-c", FLOODER, "mentor", "bad_layout", str(seconds),
+            str(FLOOD_LIMIT)]
+
+
+def flooded_free(rate: float, seconds: float, directory: Path) -> dict:
+    """mentor_sim free at ``rate`` Hz for ``seconds`` and em_learner (refitting every 100 steps),
+    mentor/state flooded with garbage all along: the steps the learner lost (its own count, gaps
+    in the step counter with no transition across them) as a share of those it reached. (No
+    watcher on mentor/state: this process would compete for the CPU taking the flood too.)"""
+    steps = int(rate * seconds)
+    procs, watcher = Processes(directory), Watcher(stream=False)
+    try:
+        procs.start("em_learner", node_command("em_learner", "-p", "mode:=free", "-p",
+                                               "refit_every:=100"))
+        procs.start("flooder", flooder(seconds + WAIT))
+        if not watcher.spin_until(lambda: watcher.monitor.fits, WAIT, procs.alive):
+            raise RuntimeError("em_learner did not start")
+        procs.start("mentor_sim", node_command(
+            "mentor_sim", "-p", "mode:=free", "-p", f"rate:={rate}", "-p", f"t_max:={steps}"))
+        # (its last phase may end in lost steps: no fit at T = steps then)
+        if not watcher.spin_until(lambda: watcher.monitor.last_T > steps - 100, seconds + WAIT,
+                                  procs.alive):
+            raise RuntimeError("em_learner did not reach the last phase")
+        flood_log = procs.log("flooder")
+        for name in ("flooder", "mentor_sim", "em_learner"):
+            procs.stop(name, signal.SIGKILL if name == "flooder" else signal.SIGINT)
+    finally:
+        procs.close()
+        watcher.close()
+    last, flood = watcher.monitor.fits[-1], flood_log.split()[-2:] or ["0", "0"]
+    return {"rate": rate, "seconds": seconds, "steps": last["T"],
+            "lost_steps": last["mentor_lost_steps"], "gaps": last["mentor_gaps"],
+            "lost_share": last["mentor_lost_steps"] / last["T"],
+            "rejected": last.get("rejected_mentor_bad_layout", 0),
+            "flood_messages": int(flood[0]), "flood_per_s": float(flood[1])}
+
+
+def flooded_sync(t_max: int, directory: Path, flood: bool) -> dict:
+    """The three nodes through the whole protocol in sync mode to ``t_max``, mentor/state
+    flooded with garbage from before the start to the end if ``flood``: the seconds from the
+    first estimate to the last fit, and the steps lost."""
+    import yaml
+
+    from imitation_ros.config import ProtocolConfig, RunConfig
+    from imitation_ros.ros.launcher import node_parameters
+
+    run_config = RunConfig(ProtocolConfig(t_max=t_max))
+    params = directory / "sync_params.yaml"
+    params.write_text(yaml.safe_dump(node_parameters(run_config, bag=None)))
+    # flooded, a phase can wait a retransmission period (3 s) or a resend (5 s)
+    timeout = WAIT + 10.0 * t_max / run_config.protocol.step
+    procs, watcher = Processes(directory), Watcher(stream=False)
+    try:
+        procs.start("em_learner", node_command("em_learner", "--params-file", str(params),
+                                               "-p", "min_subscribers:=1"))
+        if flood:
+            procs.start("flooder", flooder(WAIT + timeout))
+        if not watcher.spin_until(lambda: watcher.monitor.fits, WAIT, procs.alive):
+            raise RuntimeError("em_learner did not start")
+        started = time.monotonic()
+        for name in ("mentor_sim", "observer_agent"):
+            procs.start(name, node_command(name, "--params-file", str(params)))
+        if not watcher.spin_until(lambda: watcher.monitor.last_T >= t_max, timeout,
+                                  procs.alive):
+            raise RuntimeError("the sync run did not finish")
+        seconds = time.monotonic() - started
+        for name in ("flooder", "mentor_sim", "observer_agent", "em_learner"):
+            if name in procs.procs:
+                procs.stop(name, signal.SIGKILL if name == "flooder" else signal.SIGINT)
+    finally:
+        procs.close()
+        watcher.close()
+    last = watcher.monitor.fits[-1]
+    return {"t_max": t_max, "flooded": flood, "seconds": seconds,
+            "lost_steps": last["mentor_lost_steps"] + last["observer_lost_steps"],
+            "rejected": last["rejected"]}
+
+
+def soak(seconds: float, directory: Path) -> dict:
+    """``load`` at the top rate for ``seconds``: the learner's resident memory at SOAK_MARKS."""
+    result = load(TOP_RATE, seconds, directory)
+    rss = result["learner"]["rss_kib"]
+    return {"seconds": seconds, "steps_per_s": result["steps_per_s"],
+            "published_steps": result["published_steps"],
+            "rss_kib_at": {mark: rss[min(mark, len(rss) - 1)] for mark in SOAK_MARKS
+                           if mark <= seconds},
+            "rss_max_kib": max(rss), "n_distinct": result["learner"]["n_distinct"][-1],
+            "lost_steps": result["learner"]["lost_steps"], "exit_codes": result["exit_codes"]}
+
+
 def run(quick: bool) -> dict:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     sizes = QUICK if quick else FULL
@@ -251,6 +392,11 @@ def run(quick: bool) -> dict:
                   "load": load(rate, sizes["seconds"], directory)}
         result["kill"] = [killed_recorder(sizes["kill_steps"], size, directory)
                           for size in sizes["chunk_sizes"]]
+        result["flood_free"] = [flooded_free(rate, sizes["flood_seconds"], directory)
+                                for rate in sizes["flood_rates"]]
+        result["flood_sync"] = [flooded_sync(sizes["flood_t_max"], directory, flood)
+                                for flood in (False, True)]
+        result["soak"] = soak(sizes["soak_seconds"], directory)
     return result
 
 
@@ -278,4 +424,20 @@ def table(result: dict) -> str:
                      f"{kill['lost_state_record_bytes'] / 1024:.0f} KiB of records) and "
                      f"{lost['/mentor/pose']} mentor/pose of {kill['published_per_topic']} "
                      f"each; the rest a complete prefix: {kill['kept_is_prefix']}")
+    lines.append("mentor/state flooded with garbage, free mode (steps the learner lost):")
+    lines += [f"  mentor_sim {f['rate']:.0f} Hz, {f['flood_per_s']:.0f} garbage/s for "
+              f"{f['seconds']:.0f} s: {f['lost_steps']} of {f['steps']} steps lost "
+              f"({100 * f['lost_share']:.2f} %) in {f['gaps']} gaps, {f['rejected']} rejected"
+              for f in result["flood_free"]]
+    clean, flooded = result["flood_sync"]
+    lines.append(f"  sync, T = {clean['t_max']}: {flooded['lost_steps']} steps lost, "
+                 f"{flooded['seconds']:.1f} s flooded against {clean['seconds']:.1f} s "
+                 f"(x {flooded['seconds'] / clean['seconds']:.1f})")
+    soak_ = result["soak"]
+    marks = ", ".join(f"{mark // 60} min {kib / 1024:.1f}" for mark, kib in
+                      soak_["rss_kib_at"].items())
+    lines.append(f"soak at the top rate for {soak_['seconds'] / 60:.0f} min "
+                 f"({soak_['steps_per_s']:.0f} steps/s): em_learner RSS (MiB) {marks}; "
+                 f"max {soak_['rss_max_kib'] / 1024:.1f}, {soak_['n_distinct']} distinct "
+                 f"transitions, {soak_['lost_steps']} steps lost")
     return "\n".join(lines)

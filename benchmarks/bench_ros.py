@@ -8,6 +8,13 @@
   steps, evaluation against the truth included); free: the simulators asked for FREE_RATE Hz
   (above it the learner, busy fitting, starts losing steps: they are counted as lost).
 - the wall time of the sync run of the whole protocol (T = 5000), start-up and shutdown included.
+- ``intake``: the CPU time a process spends per message one subscription takes from another
+  process's publisher (reliable, KEEP_ALL on both sides, so the sender waits for the taker and
+  nothing is lost), three ways: em_learner's (events executor, raw, checked and decoded by
+  ``RawStream``), rclpy's deserialized message then the contract's decoder (the learner's former
+  intake), and the single-threaded executor handing the callback each message's info, as a
+  sender's identity would need (rclpy 7.1's message info holds no publisher GID, and the events
+  executor passes none at all); as ratios to the learner's.
 """
 
 from __future__ import annotations
@@ -19,8 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
-QUICK = {"round_trips": 2000, "sync_t_max": 2000, "free_t_max": 2000}
-FULL = {"round_trips": 10000, "sync_t_max": 5000, "free_t_max": 5000}
+QUICK = {"round_trips": 2000, "sync_t_max": 2000, "free_t_max": 2000, "intake": 20000}
+FULL = {"round_trips": 10000, "sync_t_max": 5000, "free_t_max": 5000, "intake": 100000}
 FREE_RATE = 1000.0
 TIMEOUT = 120.0
 
@@ -90,6 +97,81 @@ def raw_round_trips(n: int) -> float:
         pong.wait(TIMEOUT)
 
 
+#: Sends argv[1] mentor/state messages on bench_ros/intake as fast as a KEEP_ALL reliable
+#: publisher can (it waits for the taker: a publish that waited too long is tried again), once a
+#: subscriber matches.
+INTAKE_SENDER = """
+import sys, time, rclpy
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from imitation_ros.ros import contract
+rclpy.init()
+node = rclpy.create_node("bench_ros_sender")
+qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+pub = node.create_publisher(contract.MENTOR_STATE.msg_type, "bench_ros/intake", qos)
+while pub.get_subscription_count() < 1:
+    time.sleep(0.01)
+time.sleep(0.5)
+for step in range(int(sys.argv[1])):
+    msg = contract.encode_mentor_state(step, step == 0, step % 200)
+    while True:
+        try:
+            pub.publish(msg)
+            break
+        except RuntimeError:     # (rclpy's RCLError: the publish waited too long)
+            time.sleep(0.001)
+time.sleep(3600)    # (killed once taken)
+"""
+INTAKE_WAYS = ("learner", "deserialized", "with_info")
+
+
+def intake(way: str, n: int) -> dict:
+    """This process's CPU microseconds per message, and the messages per second, as one
+    subscription here takes the sender's ``n`` messages ``way`` (one of INTAKE_WAYS)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.experimental import EventsExecutor
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from imitation_ros.ros import contract
+    from imitation_ros.ros.nodes.em_learner import TEMPLATE_VALUES, RawStream
+
+    stream = RawStream(contract.MENTOR_STATE, contract.encode_mentor_state(*TEMPLATE_VALUES[:3]),
+                       contract.decode_mentor_state)
+    taken = []
+    callbacks = {"learner": lambda raw: taken.append(stream.read(raw)),
+                 "deserialized": lambda msg: taken.append(contract.decode_mentor_state(msg)),
+                 "with_info": lambda msg, info: taken.append(contract.decode_mentor_state(msg))}
+    sender = subprocess.Popen([sys.executable, "-c", INTAKE_SENDER, str(n)],
+                              env=os.environ.copy())
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        node = rclpy.create_node("bench_ros_intake", context=context)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+        node.create_subscription(contract.MENTOR_STATE.msg_type, "bench_ros/intake",
+                                 callbacks[way], qos, raw=way == "learner")
+        executor = (SingleThreadedExecutor if way == "with_info" else EventsExecutor)(
+            context=context)
+        executor.add_node(node)
+        deadline = time.monotonic() + TIMEOUT
+        while not taken and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        started, cpu, first = time.perf_counter(), time.process_time(), len(taken)
+        while len(taken) < n and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        if len(taken) < n:
+            raise RuntimeError(f"{way}: took {len(taken)} of {n} messages in time")
+        result = {"cpu_us": (time.process_time() - cpu) / (n - first) * 1e6,
+                  "per_s": (n - first) / (time.perf_counter() - started)}
+        executor.shutdown()
+        node.destroy_node()
+        return result
+    finally:
+        rclpy.shutdown(context=context)
+        sender.kill()
+        sender.wait(TIMEOUT)
+
+
 def closed_loop(mode: str, t_max: int) -> dict:
     """One run of the three nodes: the learner's fits and the seconds of each stage."""
     import yaml
@@ -123,6 +205,10 @@ def run(quick: bool) -> dict:
         loop = closed_loop(mode, sizes[f"{mode}_t_max"])
         loop["ratio_to_raw"] = loop["steps_per_s"] / raw
         result[mode] = loop
+    ways = {way: intake(way, sizes["intake"]) for way in INTAKE_WAYS}
+    result["intake"] = {"messages": sizes["intake"], **ways,
+                        "cpu_ratio_to_learner": {way: w["cpu_us"] / ways["learner"]["cpu_us"]
+                                                 for way, w in ways.items()}}
     return result
 
 
@@ -138,4 +224,10 @@ def table(result: dict) -> str:
                      f"{r['fit_seconds_total']:>5.2f} {r['lost_steps']:>5} {r['wall_s']:>6.1f}")
     lines.append("(steps/s from the learner's first estimate to its fit at T; wall s includes "
                  "process start-up and shutdown)")
+    intake_ = result["intake"]
+    lines.append(f"intake of {intake_['messages']} mentor/state messages from another process "
+                 "(CPU per message, and messages/s):")
+    lines += [f"  {way:<13} {intake_[way]['cpu_us']:>6.1f} us "
+              f"({intake_['cpu_ratio_to_learner'][way]:.2f} x the learner's), "
+              f"{intake_[way]['per_s']:>6.0f} /s" for way in INTAKE_WAYS]
     return "\n".join(lines)

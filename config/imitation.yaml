@@ -40,6 +40,7 @@
     em_init: "random"
     dynamics_every: 0
     evaluate: false
+    max_step_jump: 100000
     checkpoint_path: ""
     checkpoint_every: 1
     # mentor_sim

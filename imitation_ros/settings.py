@@ -162,6 +162,10 @@ SETTINGS: tuple[Setting, ...] = (
        "shutdown; unfactored it is S x A x S doubles)", ("em_learner",), low=0),
     _s("evaluate", False, "report errors against the true world (map_file, slip, gamma) and the "
        "observer's epsilon schedule", ("em_learner",)),
+    _s("max_step_jump", 100_000, "a stream's step counter is believed this many steps ahead of "
+       "its last step (of 0 before its first message) at most: a bigger jump is rejected "
+       "(`step_jump`) and never adopted, so one forged step cannot push a stream out of reach",
+       ("em_learner",), low=1),
     _s("checkpoint_path", "", "learner checkpoint (.npz): resumed from at start if it exists, "
        "written atomically every checkpoint_every fits and at shutdown; empty = none",
        ("em_learner",)),

@@ -28,37 +28,134 @@ N_ACTIONS = len(ACTION_NAMES)
 N_OUTCOMES = 3
 
 
-@dataclass(frozen=True)
-class LocationFactoring:
-    """How a state splits into a location and a deterministic remainder (paper section 3.2).
+def transition_operator(next_states: np.ndarray, probs: np.ndarray) -> sparse.csr_matrix:
+    """tau as an [S * A, S] sparse matrix from successor lists ``next_states``/``probs
+    [S, A, K]``: row ``s * A + a`` holds tau(. | s, a), one entry per listed outcome of non-zero
+    probability, in the order listed (a next state listed twice stays two entries)."""
+    n_states, n_actions, _ = next_states.shape
+    probs = probs.reshape(n_states * n_actions, -1)
+    listed = probs != 0
+    indptr = np.concatenate([[0], np.cumsum(listed.sum(axis=1))])
+    return sparse.csr_matrix((probs[listed], next_states.reshape(probs.shape)[listed], indptr),
+                             shape=(n_states * n_actions, n_states))
 
-    The factored model learns ``tau(l' | l, a)`` over locations; the rest of the next state follows
-    a known deterministic CPT, given here as ``successor[s, l']``: the state reached from ``s``
-    when the next location is ``l'``. Nothing else about the domain is needed by the learner.
+
+def _merge_outcomes(states: np.ndarray, probs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of (next state, probability) outcomes with repeated next states merged: ``[R, K]``
+    arrays sorted by next state within each row, each run of one next state carrying the sum of
+    its probabilities at its last entry and 0 at the others.
+
+    The probabilities of a next state are added in the order the row lists them. The rows are
+    sorted by odd-even transposition: K passes of compare-and-swap between neighbours, swapping
+    only the strictly greater, so equal states keep their order.
+    """
+    # (in the order listed: the sums of earlier versions to the last bit, so results stay the
+    # same; for K = 3 the passes are several times cheaper than argsort or np.unique)
+    n = states.shape[1]
+    # one contiguous array per position: the passes below go column by column
+    states = [np.ascontiguousarray(states[:, i]) for i in range(n)]
+    sums = [np.ascontiguousarray(probs[:, i]) for i in range(n)]
+    for k in range(n):
+        for i in range(k % 2, n - 1, 2):
+            swap = states[i] > states[i + 1]
+            for column in (states, sums):
+                column[i], column[i + 1] = (np.where(swap, column[i + 1], column[i]),
+                                            np.where(swap, column[i], column[i + 1]))
+    for i in range(1, n):
+        repeated = states[i] == states[i - 1]
+        sums[i] = np.where(repeated, sums[i - 1] + sums[i], sums[i])
+        sums[i - 1] = np.where(repeated, 0.0, sums[i - 1])
+    return np.stack(states, axis=1), np.stack(sums, axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class LocationFactoring:
+    """How a state splits into a location and the flags held, and the flags' deterministic CPT
+    (paper section 3.2).
+
+    States are ``location * n_masks + flag_mask``. The factored model learns ``tau(l' | l, a)``
+    over locations; the flags of the next state follow from the state left and the next location:
+    entering location ``l'`` picks up the flags ``picked[l']`` (a bit mask, 0 for none), and
+    leaving ``clearing_location`` (the goal) drops every flag held. :meth:`successor` computes the
+    state reached, so the description takes O(n_locations) numbers, not a table of n_states x
+    n_locations. Nothing else about the domain is needed by the learner.
     """
 
-    location_of_state: np.ndarray   # int [n_states]
-    successor: np.ndarray           # int [n_states, n_locations]
+    n_masks: int
+    picked: np.ndarray              # int [n_locations]
+    clearing_location: int
+    location_of_state: np.ndarray = field(init=False, repr=False)   # int [n_states]
+
+    def __post_init__(self):
+        picked = np.asarray(self.picked)
+        if type(self.n_masks) is not int or self.n_masks < 1 or \
+                self.n_masks & (self.n_masks - 1):
+            raise ValueError(f"factoring: n_masks must be a power of 2, got {self.n_masks!r}")
+        if picked.ndim != 1 or picked.size == 0 or picked.dtype.kind not in "iu":
+            raise ValueError("factoring: picked must be a non-empty list of integers, one per "
+                             "location")
+        if picked.min() < 0 or picked.max() >= self.n_masks:
+            raise ValueError(f"factoring: picked flags must be masks below n_masks "
+                             f"({self.n_masks})")
+        if type(self.clearing_location) is not int or \
+                not 0 <= self.clearing_location < picked.size:
+            raise ValueError(f"factoring: clearing_location must be a location in "
+                             f"[0, {picked.size}), got {self.clearing_location!r}")
+        object.__setattr__(self, "picked", picked.astype(np.int64))
+        n_states = picked.size * self.n_masks
+        object.__setattr__(self, "location_of_state", np.arange(n_states) // self.n_masks)
 
     @property
     def n_locations(self) -> int:
-        return self.successor.shape[1]
+        return self.picked.size
+
+    @property
+    def n_states(self) -> int:
+        return self.n_locations * self.n_masks
+
+    def successor(self, states, next_locations) -> np.ndarray:
+        """The state reached from ``states`` when the next location is ``next_locations``
+        (elementwise, ints or arrays)."""
+        location, mask = np.divmod(np.asarray(states, dtype=np.int64), self.n_masks)
+        next_locations = np.asarray(next_locations, dtype=np.int64)
+        kept = np.where(location == self.clearing_location, 0, mask)
+        return next_locations * self.n_masks + (kept | self.picked[next_locations])
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The description as plain arrays (a checkpoint stores them, without pickle)."""
+        return {"n_masks": np.array(self.n_masks), "picked": self.picked.copy(),
+                "clearing_location": np.array(self.clearing_location)}
+
+    @classmethod
+    def from_arrays(cls, arrays) -> "LocationFactoring":
+        """The factoring of :meth:`to_arrays`; a ValueError if it is not one."""
+        scalars = {}
+        for name in ("n_masks", "clearing_location"):
+            value = np.asarray(arrays[name])
+            if value.shape != () or value.dtype.kind not in "iu":
+                raise ValueError(f"factoring: {name} must be one integer")
+            scalars[name] = int(value)
+        return cls(scalars["n_masks"], np.asarray(arrays["picked"]),
+                   scalars["clearing_location"])
 
     def to_dict(self) -> dict:
-        return {"location_of_state": self.location_of_state.tolist(),
-                "successor": self.successor.tolist()}
+        return {"n_masks": self.n_masks, "picked": self.picked.tolist(),
+                "clearing_location": self.clearing_location}
 
     @classmethod
     def from_dict(cls, data: dict) -> "LocationFactoring":
-        loc = np.asarray(data["location_of_state"], dtype=np.int64)
-        succ = np.asarray(data["successor"], dtype=np.int64)
-        if succ.ndim != 2 or succ.shape[0] != loc.shape[0]:
-            raise ValueError("factoring: successor must be [n_states, n_locations]")
-        if loc.min() < 0 or loc.max() >= succ.shape[1]:
-            raise ValueError("factoring: location_of_state out of range")
-        if succ.min() < 0 or succ.max() >= loc.shape[0]:
-            raise ValueError("factoring: successor states out of range")
-        return cls(loc, succ)
+        """The factoring of :meth:`to_dict` (JSON); a ValueError (KeyError for a missing entry)
+        if it is not one."""
+        picked = np.asarray(data["picked"])
+        if picked.dtype.kind not in "iu":
+            raise ValueError("factoring: picked must be a list of integers")
+        return cls.from_arrays({"n_masks": np.asarray(data["n_masks"]), "picked": picked,
+                                "clearing_location": np.asarray(data["clearing_location"])})
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, LocationFactoring) and self.n_masks == other.n_masks and \
+            self.clearing_location == other.clearing_location and \
+            np.array_equal(self.picked, other.picked)
 
 
 @dataclass(frozen=True)
@@ -134,23 +231,28 @@ class FlagWorldMDP:
         return np.asarray(state) // self.n_masks == self.goal_location
 
     # -- dynamics ------------------------------------------------------------------------------
+    def _flag_bits(self) -> np.ndarray:
+        """int [n_locations]: the bit of the flag at each location (0 where there is none)."""
+        loc_index = self.grid.location_index()
+        flag_bit = np.zeros(self.n_locations, dtype=np.int64)
+        for i, cell in enumerate(self.grid.flags):
+            flag_bit[loc_index[cell]] = 1 << i
+        return flag_bit
+
     def _build_transitions(self):
         grid, n_masks = self.grid, self.n_masks
-        cells = grid.cells
         loc_index = grid.location_index()
-        flag_bit = np.zeros(self.n_locations, dtype=np.int64)
-        for i, cell in enumerate(grid.flags):
-            flag_bit[loc_index[cell]] = 1 << i
+        flag_bit = self._flag_bits()
         # moved[l, a]: the location a deterministic move of action a reaches from l
         moved = np.array([[loc_index[grid.move(cell, a)] for a in range(N_ACTIONS)]
-                          for cell in cells], dtype=np.int64)
+                          for cell in grid.cells], dtype=np.int64)
         directions = np.array([[a, (a + 1) % N_ACTIONS, (a + 3) % N_ACTIONS]
                                for a in range(N_ACTIONS)])
         p = np.array([1.0 - self.slip, self.slip / 2, self.slip / 2])
         locs, masks = np.divmod(np.arange(self.n_states), n_masks)
         next_loc = moved[locs[:, None, None], directions[None, :, :]]        # [S, A, 3]
-        next_mask = masks[:, None, None] | flag_bit[next_loc]
-        next_states = next_loc * n_masks + next_mask
+        next_states = next_loc * n_masks + (masks[:, None, None] | flag_bit[next_loc])
+        del next_loc   # S x A x 3 ints: freed before the probabilities take as much
         probs = np.broadcast_to(p, next_states.shape).copy()
         at_goal = locs == self.goal_location
         next_states[at_goal] = self.start_state
@@ -159,43 +261,42 @@ class FlagWorldMDP:
 
     def factoring(self) -> LocationFactoring:
         """The location factoring of this MDP: flags follow a deterministic CPT."""
-        loc_index = self.grid.location_index()
-        flag_bit = np.zeros(self.n_locations, dtype=np.int64)
-        for i, cell in enumerate(self.grid.flags):
-            flag_bit[loc_index[cell]] = 1 << i
-        locs, masks = np.divmod(np.arange(self.n_states), self.n_masks)
-        # leaving the goal clears the flags; entering a flag's cell sets its bit
-        kept = np.where(locs == self.goal_location, 0, masks)
-        successor = np.arange(self.n_locations)[None, :] * self.n_masks \
-            + (kept[:, None] | flag_bit[None, :])
-        return LocationFactoring(location_of_state=locs, successor=successor)
+        return LocationFactoring(self.n_masks, self._flag_bits(), self.goal_location)
 
     def transition_matrix(self) -> np.ndarray:
-        """Dense tau[s, a, s'] (small maps only: S * A * S floats)."""
+        """Dense tau[s, a, s'] (small maps only: S * A * S floats; tests compare against it)."""
         dense = np.zeros((self.n_states, N_ACTIONS, self.n_states))
         s, a = np.indices(self.next_states.shape[:2])
         for k in range(N_OUTCOMES):
             np.add.at(dense, (s, a, self.next_states[:, :, k]), self.probs[:, :, k])
         return dense
 
-    def transition_outcomes(self):
-        """The distinct (s, a, s') with their probabilities: four aligned arrays."""
-        s, a, _ = np.indices(self.next_states.shape)
-        keys = (s * N_ACTIONS + a) * self.n_states + self.next_states
-        uniq, inverse = np.unique(keys.ravel(), return_inverse=True)
-        p = np.bincount(inverse, weights=self.probs.ravel())
-        keep = p > 0
-        uniq, p = uniq[keep], p[keep]
-        sa, s_next = np.divmod(uniq, self.n_states)
-        return sa // N_ACTIONS, sa % N_ACTIONS, s_next, p
+    def transition_outcomes(self, start: int = 0, stop: int | None = None):
+        """The distinct (s, a, s') of the states ``start`` to ``stop`` (default: all) with their
+        probabilities: four aligned arrays, sorted by (s, a, s'). O(states x A x K) time and
+        memory, so a caller can go through a large MDP in blocks of states."""
+        stop = self.n_states if stop is None else stop
+        n_rows = (stop - start) * N_ACTIONS
+        next_states, probs = _merge_outcomes(self.next_states[start:stop].reshape(n_rows, -1),
+                                             self.probs[start:stop].reshape(n_rows, -1))
+        keep = probs > 0
+        rows = np.broadcast_to(np.arange(n_rows)[:, None], next_states.shape)[keep]
+        s, a = np.divmod(rows, N_ACTIONS)
+        return s + start, a, next_states[keep], probs[keep]
 
     def policy_matrix(self, policy: np.ndarray) -> sparse.csr_matrix:
-        """P_pi[s, s'] = sum_a pi(a|s) tau(s'|s,a) as a sparse matrix."""
+        """P_pi[s, s'] = sum_a pi(a|s) tau(s'|s,a) as a sparse matrix (reads only
+        ``next_states`` and ``probs``, so models of the same layout can use it)."""
         policy = np.asarray(policy, dtype=float)
-        weights = policy[:, :, None] * self.probs
-        rows = np.broadcast_to(np.arange(self.n_states)[:, None, None], weights.shape)
-        return sparse.csr_matrix((weights.ravel(), (rows.ravel(), self.next_states.ravel())),
-                                 shape=(self.n_states, self.n_states))
+        n_states, n_actions = policy.shape
+        # P_pi = Pi tau with Pi[s, s * A + a] = pi(a|s): the product adds the terms of an entry
+        # in (a, outcome) order, as building P_pi from its (s, s') terms did
+        weights = sparse.csr_matrix((policy.ravel(), np.arange(n_states * n_actions),
+                                     np.arange(0, n_states * n_actions + 1, n_actions)),
+                                    shape=(n_states, n_states * n_actions))
+        matrix = weights @ transition_operator(self.next_states, self.probs)
+        matrix.sort_indices()
+        return matrix
 
     def sample_next(self, state: int, action: int, u: float) -> int:
         """The next state for a uniform draw ``u`` in [0, 1) (the simulators' one source of

@@ -15,6 +15,7 @@ leaves either the old checkpoint or the new one, never half of one.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 import zipfile
@@ -22,16 +23,26 @@ from pathlib import Path
 
 import numpy as np
 
+from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.errors import UserError
 from imitation_ros.learning.em import DynamicsEstimate, EMState
-from imitation_ros.learning.learner import ImitationLearner, LearnerState, StreamState
+from imitation_ros.learning.learner import Held, ImitationLearner, LearnerState, StreamState
 
 FORMAT = "imitation_ros.learner_checkpoint"
-VERSION = 1
-_STREAM_FIELDS = ("last_step", "last_payload", "gaps", "lost_steps", "episodes")
-#: Stands for a stream's None last step and payload (never negative in an accepted message).
+#: 2: the streams' state has the jump and the held message too.
+VERSION = 2
+_STREAM_FIELDS = ("last_step", "last_payload", "gaps", "lost_steps", "episodes", "jumped_from",
+                  "held_step", "held_payload", "held_restart")
+#: Stands for a stream's None values (never negative in an accepted message).
 _MISSING = -1
+#: The entries read before the others (what the file is, whom it was written for), and their
+#: most bytes (numpy's str arrays take 4 bytes a character).
+FIRST_ENTRIES = {"format": 4 * len(FORMAT), "version": 8, "settings": 4 * 4096}
+#: The scalars' JSON: at most this many characters besides the EM objective history (which has
+#: at most em n_iter + 1 numbers of at most HISTORY_CHARS characters each).
+SCALARS_CHARS = 64 * 1024
+HISTORY_CHARS = 32
 
 
 def save_checkpoint(learner: ImitationLearner, path: str | Path) -> None:
@@ -65,19 +76,108 @@ def restore_checkpoint(learner: ImitationLearner, path: str | Path) -> None:
     if not path.is_file():
         raise UserError(f"{path}: no such checkpoint")
     try:
-        if not zipfile.is_zipfile(path):
-            raise ValueError("not an npz archive")
-        with np.load(path, allow_pickle=False) as npz:
-            arrays = {name: npz[name] for name in npz.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise UserError(f"{path}: not a readable checkpoint (corrupted or truncated: "
-                        f"{exc})") from None
-    try:
-        learner.load_state(_decode(arrays))
+        with _Entries(path) as entries:
+            arrays = {name: entries.load(name, limit) for name, limit in FIRST_ENTRIES.items()
+                      if name in entries}
+            # another learner's checkpoint is refused by its settings, not by its sizes
+            _check_format(arrays)
+            learner.check_settings(json.loads(str(arrays["settings"])))
+            limits = _entry_bytes(learner)
+            arrays.update((name, entries.load(name, limits.get(name)))
+                          for name in entries.names if name not in arrays)
+        state = _decode(arrays)
     except KeyError as exc:
         raise UserError(f"{path}: invalid checkpoint: the entry {exc} is missing") from None
+    except RecursionError:
+        raise UserError(f"{path}: invalid checkpoint: its JSON is nested too deeply") from None
+    except _Unreadable as exc:
+        raise UserError(f"{path}: not a readable checkpoint (corrupted or truncated: "
+                        f"{_one_line(exc)})") from None
     except (ValueError, TypeError) as exc:
-        raise UserError(f"{path}: invalid checkpoint: {exc}") from None
+        raise UserError(f"{path}: invalid checkpoint: {_one_line(exc)}") from None
+    try:
+        learner.load_state(state)
+    except (ValueError, TypeError) as exc:
+        raise UserError(f"{path}: invalid checkpoint: {_one_line(exc)}") from None
+
+
+def _one_line(exc: Exception) -> str:
+    return " ".join(str(exc).split())
+
+
+# -- reading: each entry bounded before it is loaded -------------------------------------------
+class _Unreadable(ValueError):
+    """The file is no npz archive, or one of its entries cannot be (or must not be) read."""
+
+
+def _entry_bytes(learner: ImitationLearner) -> dict[str, int]:
+    """The most data, in bytes, each array entry of a checkpoint of ``learner`` can hold."""
+    S, A = learner.n_states, learner.n_actions
+    C = S if learner.factoring is None else learner.factoring.n_locations
+    history = learner.em_options.get("n_iter", settings.default("em_n_iter")) + 1
+    elements = {"mentor_stream": len(_STREAM_FIELDS), "observer_stream": len(_STREAM_FIELDS),
+                "pi": S * A, "tau_shape": 3, "tau_keys": C * A * C, "tau_values": C * A * C,
+                "tau_default": C * A, "counts_shape": 2, "counts_mentor_keys": S * S,
+                "counts_mentor_counts": S * S, "counts_observer_keys": S * A * S,
+                "counts_observer_counts": S * A * S, "factoring_location_of_state": S,
+                "factoring_successor": S * C}
+    # numbers take 8 bytes at most, characters 4 (numpy's str arrays are UCS-4)
+    return {"scalars": 4 * (SCALARS_CHARS + HISTORY_CHARS * history),
+            **{name: 8 * n for name, n in elements.items()}}
+
+
+class _Entries:
+    """The npz archive ``path``, opened; :meth:`load` reads one entry once its header has been
+    checked against the bytes it holds, the file's size and a limit."""
+
+    def __init__(self, path: Path):
+        try:
+            self.archive = zipfile.ZipFile(path)
+        except (OSError, zipfile.BadZipFile) as exc:
+            raise _Unreadable(f"not an npz archive: {exc}") from None
+        self.size = path.stat().st_size
+        self.entries = {entry.filename.removesuffix(".npy"): entry
+                        for entry in self.archive.infolist()}
+        self.names = list(self.entries)
+
+    def __enter__(self) -> "_Entries":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.archive.close()
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.entries
+
+    def load(self, name: str, limit: int | None) -> np.ndarray:
+        """The array ``name``, of at most ``limit`` bytes (None: no checkpoint has it)."""
+        entry = self.entries[name]
+        try:
+            if limit is None or not entry.filename.endswith(".npy"):
+                raise _Unreadable(f"an entry {entry.filename!r} no checkpoint has")
+            if entry.file_size > self.size:
+                raise _Unreadable(f"the entry {name!r} claims {entry.file_size} bytes, more "
+                                  f"than the file's {self.size}")
+            with self.archive.open(entry) as member:
+                version = np.lib.format.read_magic(member)
+                read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else \
+                    np.lib.format.read_array_header_2_0
+                shape, _, dtype = read_header(member)
+                data = math.prod(shape) * dtype.itemsize
+                if dtype.hasobject:
+                    raise _Unreadable(f"the entry {name!r} holds Python objects")
+                if member.tell() + data != entry.file_size:
+                    raise _Unreadable(f"the entry {name!r} describes {data} bytes of data but "
+                                      f"holds {entry.file_size - member.tell()}")
+                if data > limit:
+                    raise _Unreadable(f"the entry {name!r} holds {data} bytes, more than a "
+                                      f"checkpoint of this learner can ({limit})")
+            with self.archive.open(entry) as member:
+                return np.lib.format.read_array(member, allow_pickle=False)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+            if isinstance(exc, _Unreadable):
+                raise
+            raise _Unreadable(f"the entry {name!r}: {exc}") from None
 
 
 # -- encoding ---------------------------------------------------------------------------------
@@ -108,25 +208,30 @@ def _encode(state: LearnerState) -> dict[str, np.ndarray]:
 
 
 def _stream_array(stream: StreamState) -> np.ndarray:
-    return np.array([_MISSING if value is None else value
-                     for value in (getattr(stream, name) for name in _STREAM_FIELDS)],
-                    dtype=np.int64)
+    held = (None, None, None) if stream.held is None else \
+        (stream.held.step, stream.held.payload, int(stream.held.restart))
+    values = (stream.last_step, stream.last_payload, stream.gaps, stream.lost_steps,
+              stream.episodes, stream.jumped_from, *held)
+    return np.array([_MISSING if value is None else value for value in values], dtype=np.int64)
 
 
 # -- decoding (the learner validates the state before it changes) -----------------------------
-def _decode(arrays: dict[str, np.ndarray]) -> LearnerState:
+def _check_format(arrays: dict[str, np.ndarray]) -> None:
     if str(arrays["format"]) != FORMAT:
         raise ValueError(f"not a learner checkpoint (format {str(arrays['format'])!r})")
     if int(arrays["version"]) != VERSION:
         raise ValueError(f"checkpoint version {int(arrays['version'])}, this program reads "
                          f"version {VERSION}")
-    settings = json.loads(str(arrays["settings"]))
+
+
+def _decode(arrays: dict[str, np.ndarray]) -> LearnerState:
+    saved_settings = json.loads(str(arrays["settings"]))
     scalars = json.loads(str(arrays["scalars"]))
-    factored = isinstance(settings, dict) and settings.get("factored")
+    factored = isinstance(saved_settings, dict) and saved_settings.get("factored")
     factoring = LocationFactoring(arrays["factoring_location_of_state"],
                                   arrays["factoring_successor"]) if factored else None
     return LearnerState(
-        settings=settings, factoring=factoring,
+        settings=saved_settings, factoring=factoring,
         counts={k[len("counts_"):]: v for k, v in arrays.items() if k.startswith("counts_")},
         mentor_stream=_stream_state(arrays["mentor_stream"], "mentor"),
         observer_stream=_stream_state(arrays["observer_stream"], "observer"),
@@ -137,10 +242,14 @@ def _decode(arrays: dict[str, np.ndarray]) -> LearnerState:
 def _stream_state(values: np.ndarray, who: str) -> StreamState:
     if values.shape != (len(_STREAM_FIELDS),) or values.dtype.kind != "i":
         raise ValueError(f"{who} stream state must be {len(_STREAM_FIELDS)} integers")
-    last_step, last_payload, gaps, lost_steps, episodes = (int(v) for v in values)
-    return StreamState(None if last_step == _MISSING else last_step,
-                       None if last_payload == _MISSING else last_payload,
-                       gaps, lost_steps, episodes)
+    last_step, last_payload, gaps, lost_steps, episodes, jumped_from, held_step, held_payload, \
+        held_restart = (None if v == _MISSING else int(v) for v in values)
+    held = None
+    if (held_step, held_payload, held_restart) != (None, None, None):
+        if held_restart not in (0, 1) or held_step is None or held_payload is None:
+            raise ValueError(f"{who} stream state: the held message is malformed")
+        held = Held(held_step, held_payload, bool(held_restart))
+    return StreamState(last_step, last_payload, gaps, lost_steps, episodes, jumped_from, held)
 
 
 def _em_state(arrays: dict[str, np.ndarray], saved: dict) -> EMState:

@@ -90,15 +90,6 @@ class DynamicsEstimate:
         out.reshape(-1)[self.keys] = self.values
         return out
 
-    def log_prior_sum(self) -> float:
-        """sum of log tau over every (context, action, outcome), listed or not."""
-        listed = np.bincount(self.keys // self.n_outcomes,
-                             minlength=self.n_contexts * self.n_actions)
-        unlisted = self.n_outcomes - listed
-        with np.errstate(divide="ignore"):
-            return float(np.sum(np.log(self.values)) +
-                         np.sum(unlisted * np.log(self.default.ravel())))
-
 
 @dataclass(frozen=True)
 class EMState:
@@ -117,6 +108,23 @@ class EMState:
     scale: float
 
 
+def _without_counts(n_outcomes: int, prior: float) -> float:
+    """The M-step's probability of each outcome in a row without counts."""
+    denom = prior * n_outcomes
+    return prior / denom if denom > 0 else 1.0 / n_outcomes
+
+
+@dataclass(frozen=True)
+class _Parameters:
+    """(pi, tau) during a fit, on the rows the evidence reaches: ``pi`` [visited states, A],
+    ``values`` tau at the evidence's keys, ``default`` [rows] tau of each listed row's other
+    outcomes."""
+
+    pi: np.ndarray
+    values: np.ndarray
+    default: np.ndarray
+
+
 class _Evidence:
     """The counts laid out for EM: index arrays built once per fit."""
 
@@ -132,13 +140,12 @@ class _Evidence:
             self.n_contexts = self.n_outcomes = factoring.n_locations
             mctx, mout, octx, oout = loc[ms], loc[mns], loc[os_], loc[ons]
             for s, out, s_next, who in ((ms, mout, mns, "mentor"), (os_, oout, ons, "observer")):
-                bad = factoring.successor[s, out] != s_next
+                bad = factoring.successor(s, out) != s_next
                 if np.any(bad):
                     i = int(np.argmax(bad))
                     raise ValueError(f"{who} transition {int(s[i])} -> {int(s_next[i])} is "
                                      "impossible under the factoring's deterministic CPT")
         O = self.n_outcomes
-        self.mentor_states = ms
         mentor_keys = ((mctx[:, None] * A + np.arange(A)[None, :]) * O + mout[:, None])
         observer_keys = (octx * A + oa) * O + oout
         self.keys, inverse = np.unique(np.concatenate([mentor_keys.ravel(), observer_keys]),
@@ -150,6 +157,11 @@ class _Evidence:
                                                weights=self.observer_counts,
                                                minlength=len(self.keys))
         self.n_observations = float(self.mentor_counts.sum() + self.observer_counts.sum())
+        # the rows of tau and pi the evidence reaches; every other row stays at the prior, the
+        # same in all of them, so an iteration costs O(distinct transitions), not O(S x A)
+        self.rows, self.key_row_index = np.unique(self.key_row, return_inverse=True)
+        self.listed_per_row = np.bincount(self.key_row_index, minlength=len(self.rows))
+        self.visited, self.mentor_state_index = np.unique(ms, return_inverse=True)
 
 
 class ImitationEM:
@@ -191,39 +203,63 @@ class ImitationEM:
         self.random_state = random_state
 
     # -- the two steps -------------------------------------------------------------------------
-    def _m_step(self, ev: _Evidence, resp: np.ndarray):
-        A, O, S = self.n_actions, ev.n_outcomes, self.n_states
+    # Both work on _Parameters: pi on the visited states, tau at the evidence's keys and rows.
+    # Every other row is at the prior's uniform (_without_counts, the arithmetic of a row
+    # without counts), so the expanded estimate is the one a dense M-step would give.
+    def _m_step(self, ev: _Evidence, resp: np.ndarray) -> _Parameters:
+        A, O = self.n_actions, ev.n_outcomes
         weighted = ev.mentor_counts[:, None] * resp                       # [J, A]
         key_counts = np.bincount(ev.mentor_key_index.ravel(), weights=weighted.ravel(),
                                  minlength=len(ev.keys)) + ev.observer_key_counts
-        row_totals = np.bincount(ev.key_row, weights=key_counts, minlength=ev.n_contexts * A)
+        row_totals = np.bincount(ev.key_row_index, weights=key_counts, minlength=len(ev.rows))
         denom = row_totals + self.tau_prior * O
         safe = np.where(denom > 0, denom, 1.0)
-        values = np.where(denom[ev.key_row] > 0, (key_counts + self.tau_prior) / safe[ev.key_row],
-                          1.0 / O)
-        default = np.where(denom > 0, self.tau_prior / safe, 1.0 / O).reshape(ev.n_contexts, A)
-        tau = DynamicsEstimate(ev.n_contexts, A, O, ev.keys, values, default)
-        pi_counts = np.bincount((ev.mentor_states[:, None] * A + np.arange(A)).ravel(),
-                                weights=weighted.ravel(), minlength=S * A).reshape(S, A)
+        values = np.where(denom[ev.key_row_index] > 0,
+                          (key_counts + self.tau_prior) / safe[ev.key_row_index], 1.0 / O)
+        default = np.where(denom > 0, self.tau_prior / safe, 1.0 / O)
+        n_visited = len(ev.visited)
+        pi_counts = np.bincount((ev.mentor_state_index[:, None] * A + np.arange(A)).ravel(),
+                                weights=weighted.ravel(), minlength=n_visited * A)
+        pi_counts = pi_counts.reshape(n_visited, A)
         pi_denom = pi_counts.sum(axis=1, keepdims=True) + self.pi_prior * A
         pi = np.where(pi_denom > 0, (pi_counts + self.pi_prior) / np.where(pi_denom > 0,
                                                                             pi_denom, 1.0), 1 / A)
-        return pi, tau
+        return _Parameters(pi, values, default)
 
-    def _e_step(self, ev: _Evidence, pi: np.ndarray, tau: DynamicsEstimate):
-        """Responsibilities, log-likelihood and objective of (pi, tau)."""
-        joint = pi[ev.mentor_states] * tau.values[ev.mentor_key_index]   # [J, A]
+    def _e_step(self, ev: _Evidence, params: _Parameters):
+        """Responsibilities, log-likelihood and objective of the parameters."""
+        joint = params.pi[ev.mentor_state_index] * params.values[ev.mentor_key_index]   # [J, A]
         evidence = joint.sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             resp = joint / evidence[:, None]
             ll = float(np.dot(ev.mentor_counts, np.log(evidence)) +
-                       np.dot(ev.observer_counts, np.log(tau.values[ev.observer_key_index])))
+                       np.dot(ev.observer_counts, np.log(params.values[ev.observer_key_index])))
         objective = ll
-        if self.tau_prior > 0:
-            objective += self.tau_prior * tau.log_prior_sum()
-        if self.pi_prior > 0:
-            objective += self.pi_prior * float(np.sum(np.log(pi)))
+        A, O = self.n_actions, ev.n_outcomes
+        with np.errstate(divide="ignore"):
+            if self.tau_prior > 0:
+                # sum of log tau over every (context, action, outcome), listed or not
+                unlisted_rows = ev.n_contexts * A - len(ev.rows)
+                objective += self.tau_prior * float(
+                    np.sum(np.log(params.values)) +
+                    np.sum((O - ev.listed_per_row) * np.log(params.default)) +
+                    unlisted_rows * O * np.log(_without_counts(O, self.tau_prior)))
+            if self.pi_prior > 0:
+                unvisited = self.n_states - len(ev.visited)
+                objective += self.pi_prior * float(
+                    np.sum(np.log(params.pi)) +
+                    unvisited * A * np.log(_without_counts(A, self.pi_prior)))
         return np.nan_to_num(resp), ll, objective
+
+    def _expand(self, ev: _Evidence, params: _Parameters) -> tuple[np.ndarray, DynamicsEstimate]:
+        """The dense pi [S, A] and the DynamicsEstimate of the parameters."""
+        A, O = self.n_actions, ev.n_outcomes
+        pi = np.full((self.n_states, A), _without_counts(A, self.pi_prior))
+        pi[ev.visited] = params.pi
+        default = np.full(ev.n_contexts * A, _without_counts(O, self.tau_prior))
+        default[ev.rows] = params.default
+        return pi, DynamicsEstimate(ev.n_contexts, A, O, ev.keys, params.values,
+                                    default.reshape(ev.n_contexts, A))
 
     # -- estimator API -------------------------------------------------------------------------
     def fit(self, stats: TransitionCounts) -> "ImitationEM":
@@ -237,14 +273,14 @@ class ImitationEM:
         else:
             resp = np.full((J, A), 1.0 / A)
         self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, scale=ev.n_observations)
-        pi, tau = self._m_step(ev, resp)
+        params = self._m_step(ev, resp)
         while True:
-            resp, ll, objective = self._e_step(ev, pi, tau)
+            resp, ll, objective = self._e_step(ev, params)
             self.monitor_.report(objective)
             if self.monitor_.done:
                 break
-            pi, tau = self._m_step(ev, resp)
-        self.pi_, self.tau_ = pi, tau
+            params = self._m_step(ev, resp)
+        self.pi_, self.tau_ = self._expand(ev, params)
         self.log_likelihood_, self.objective_ = ll, objective
         self.n_iter_ = self.monitor_.iter
         self.converged_ = self.monitor_.converged
@@ -327,5 +363,5 @@ class ImitationEM:
         ctx, out = self._context_outcome
         p = self.tau_.prob(ctx(states), actions, out(next_states))
         if self.factoring is not None:
-            p = np.where(self.factoring.successor[states, out(next_states)] == next_states, p, 0.0)
+            p = np.where(self.factoring.successor(states, out(next_states)) == next_states, p, 0.0)
         return p

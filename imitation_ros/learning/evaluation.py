@@ -29,19 +29,29 @@ def policy_errors(pi_hat: np.ndarray, pi_true: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(pi_hat) - np.asarray(pi_true)).sum(axis=1)
 
 
+#: States per block in :func:`dynamics_errors`: a few MB of memory, whatever the size of the MDP.
+ERROR_BLOCK_STATES = 1 << 14
+
+
 def dynamics_errors(model: ImitationEM, mdp: FlagWorldMDP) -> np.ndarray:
     """Per-(s, a) L1 distance [S, A] between the fitted full-state tau and the true one.
 
     Both rows sum to one, so sum_s' |est - true| = sum over the true support of |est - true|
-    plus the estimated mass outside it; the estimate is only read on the true support.
+    plus the estimated mass outside it; the estimate is only read on the true support, a block
+    of states at a time (O(S x A x K) time, bounded memory).
     """
-    s, a, s_next, p = mdp.transition_outcomes()
-    est = model.state_transition_probs(s, a, s_next)
-    rows = s * mdp.n_actions + a
-    shape = mdp.n_states * mdp.n_actions
-    on_support = np.bincount(rows, weights=np.abs(est - p), minlength=shape)
-    mass_on_support = np.bincount(rows, weights=est, minlength=shape)
-    return (on_support + 1.0 - mass_on_support).reshape(mdp.n_states, mdp.n_actions)
+    n_actions = mdp.n_actions
+    errors = np.empty((mdp.n_states, n_actions))
+    for start in range(0, mdp.n_states, ERROR_BLOCK_STATES):
+        stop = min(start + ERROR_BLOCK_STATES, mdp.n_states)
+        s, a, s_next, p = mdp.transition_outcomes(start, stop)
+        est = model.state_transition_probs(s, a, s_next)
+        rows = (s - start) * n_actions + a
+        n_rows = (stop - start) * n_actions
+        on_support = np.bincount(rows, weights=np.abs(est - p), minlength=n_rows)
+        mass_on_support = np.bincount(rows, weights=est, minlength=n_rows)
+        errors[start:stop] = (on_support + 1.0 - mass_on_support).reshape(-1, n_actions)
+    return errors
 
 
 def mean_over(errors: np.ndarray, mask: np.ndarray | None = None) -> float:

@@ -9,21 +9,27 @@ from __future__ import annotations
 
 import collections
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
+from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.learning.em import EMState, ImitationEM
 from imitation_ros.learning.statistics import TransitionCounts
+from imitation_ros.messages import NORMALISED_TOL
 
 
 @dataclass(frozen=True)
 class Admission:
     """What became of one stream message: rejected for ``reason``, or accepted; an accepted
-    message that follows the previous one completes a transition from the ``previous`` state."""
+    message that follows the previous one completes a transition from the ``previous`` state.
+    ``resumed``: it confirmed a message held back before it (a restart, or a step the stream had
+    jumped over), so the stream goes on from there."""
 
     reason: str | None = None
     previous: int | None = None
+    resumed: bool = False
 
     @property
     def accepted(self) -> bool:
@@ -31,79 +37,135 @@ class Admission:
 
 
 @dataclass(frozen=True)
+class Held:
+    """A message rejected for going back that its stream's next message may still confirm:
+    ``restart`` (an episode start) or a step inside the stream's last jump."""
+
+    step: int
+    payload: int
+    restart: bool
+
+    @property
+    def reason(self) -> str:
+        return "unconfirmed_restart" if self.restart else "backwards_step"
+
+
+@dataclass(frozen=True)
 class StreamState:
     """A :class:`StreamTracker`'s state; ``last_step`` and ``last_payload`` are None before the
-    first accepted message."""
+    first accepted message, ``jumped_from`` while the chain has not jumped ahead since it began,
+    ``held`` while no message waits for confirmation."""
 
     last_step: int | None
     last_payload: int | None
     gaps: int
     lost_steps: int
     episodes: int
+    jumped_from: int | None = None
+    held: Held | None = None
 
 
 class StreamTracker:
-    """Joins consecutive messages of one stream into transitions and notices gaps.
+    """Joins consecutive messages of one stream into transitions, notices gaps and trusts the
+    step counter only within ``max_jump`` of the stream.
 
-    ``episode_start`` begins a new chain whatever the step counter says (a restarted publisher
-    counts from 0 again); otherwise the step must grow: a jump is a gap (no transition), a repeat
-    or a step backwards is rejected.
+    The stream is a chain: its last accepted step and payload. A message moves it forward by
+    one (a transition), by more (a gap, or an episode start ahead: no transition), or not at
+    all: a repeat or a step back is rejected. A step more than ``max_jump`` ahead of the last
+    step (of 0 before the first message) is never taken (:meth:`beyond_horizon`: the caller
+    rejects it as ``step_jump``). There is no sender identity to go by (rclpy passes none), so a
+    stream that really went back shows it by going on: an episode start at or behind the last
+    step (a restarted publisher counting from 0 again), or a step inside the last jump (the steps
+    a forged step ahead made the tracker skip), is rejected but held; if the stream's next message
+    follows it, the stream resumes from it and the two form a transition. Anything else drops it.
     """
 
-    def __init__(self):
+    def __init__(self, max_jump: int = settings.default("max_step_jump")):
+        if max_jump < 1:
+            raise ValueError(f"max_step_jump must be >= 1, got {max_jump}")
+        self.max_jump = max_jump
         self.last_step: int | None = None
         self.last_payload = None
+        self.jumped_from: int | None = None
+        self.held: Held | None = None
         self.gaps = 0
         self.lost_steps = 0
         self.episodes = 0
 
-    def check(self, step: int, episode_start: bool) -> str | None:
-        """The reason this message must be rejected, or None."""
-        if step < 0:
-            return "negative_step"
-        if episode_start or self.last_step is None:
-            return None
-        if step == self.last_step:
-            return "repeated_step"
-        if step < self.last_step:
-            return "backwards_step"
-        return None
+    def beyond_horizon(self, step: int) -> bool:
+        """Whether ``step`` is more than ``max_jump`` ahead of the stream."""
+        return step - (self.last_step or 0) > self.max_jump
 
-    def joins(self, step: int, episode_start: bool) -> bool:
-        """Whether this message follows the previous one (so the two form a transition)."""
-        return not episode_start and self.last_step is not None and step == self.last_step + 1
-
-    def push(self, step: int, episode_start: bool, payload):
-        """Record an accepted message; return the previous payload if it forms a transition."""
-        previous = None
-        if episode_start or self.last_step is None:
+    def admit(self, step: int, episode_start: bool, payload: int,
+              possible: Callable[[int, int], bool]) -> Admission:
+        """Take one message that is valid by itself, not negative and within the horizon;
+        ``possible(payload, next_payload)`` says whether a transition can happen at all."""
+        held, self.held = self.held, None
+        last = self.last_step
+        if last is None or (episode_start and step > last):
+            self.jumped_from = last if last is not None and step > last + 1 else None
             self.episodes += 1
-        elif self.joins(step, episode_start):
-            previous = self.last_payload
-        else:
-            self.gaps += 1
-            self.lost_steps += step - self.last_step - 1
+            return self._move(step, payload)
+        if step > last and not episode_start:
+            if step > last + 1:
+                self.gaps += 1
+                self.lost_steps += step - last - 1
+                self.jumped_from = last
+                return self._move(step, payload)
+            if not possible(self.last_payload, payload):
+                return Admission("impossible_transition")
+            return self._move(step, payload, previous=self.last_payload)
+        if held is not None and not episode_start and step == held.step + 1 and \
+                possible(held.payload, payload):
+            if held.restart:
+                self.episodes += 1
+                self.jumped_from = None
+            return self._move(step, payload, previous=held.payload, resumed=True)
+        if episode_start or (step < last and self.jumped_from is not None and
+                             step > self.jumped_from):
+            self.held = Held(step, payload, restart=episode_start)
+            return Admission(self.held.reason)
+        return Admission("repeated_step" if step == last else "backwards_step")
+
+    def _move(self, step: int, payload: int, previous: int | None = None,
+              resumed: bool = False) -> Admission:
         self.last_step, self.last_payload = step, payload
-        return previous
+        return Admission(previous=previous, resumed=resumed)
 
     def to_state(self) -> StreamState:
         return StreamState(self.last_step, self.last_payload, self.gaps, self.lost_steps,
-                           self.episodes)
+                           self.episodes, self.jumped_from, self.held)
 
     @classmethod
-    def from_state(cls, state: StreamState, n_states: int, name: str) -> "StreamTracker":
+    def from_state(cls, state: StreamState, n_states: int, name: str,
+                   max_jump: int = settings.default("max_step_jump"),
+                   n_transitions: int | None = None) -> "StreamTracker":
         """A tracker in ``state``, whose payloads are states below ``n_states``; a ValueError
-        naming the stream (``name``) if it is not a state a tracker can be in."""
+        naming the stream (``name``) if it is not a state a tracker can be in. With
+        ``n_transitions`` (the stream's transitions counted) the steps must also be reachable
+        with jumps of at most ``max_jump``: each message the stream took moved it that far at
+        most, and each of its messages formed a transition, a gap or an episode."""
         started = state.last_step is not None
         if started != (state.last_payload is not None):
             raise ValueError(f"{name} stream state is inconsistent")
-        if (started and (state.last_step < 0 or not 0 <= state.last_payload < n_states)) or \
-                min(state.gaps, state.lost_steps, state.episodes) < 0:
+        counters = (state.gaps, state.lost_steps, state.episodes)
+        if not all(type(v) is int and v >= 0 for v in counters) or (started and (
+                state.last_step < 0 or not 0 <= state.last_payload < n_states)):
             raise ValueError(f"{name} stream state is out of range")
-        stream = cls()
+        held, jumped_from = state.held, state.jumped_from
+        if (jumped_from is not None and not (started and 0 <= jumped_from < state.last_step)) \
+                or (held is not None and not (started and 0 <= held.step <= state.last_step and
+                                             0 <= held.payload < n_states)):
+            raise ValueError(f"{name} stream state is out of range")
+        if n_transitions is not None and (
+                (state.last_step or 0) > max_jump * (n_transitions + state.gaps + state.episodes)
+                or state.lost_steps > (max_jump - 1) * state.gaps):
+            raise ValueError(f"{name} stream state: steps beyond the horizon "
+                             f"(max_step_jump {max_jump})")
+        stream = cls(max_jump)
         stream.last_step, stream.last_payload = state.last_step, state.last_payload
-        stream.gaps, stream.lost_steps, stream.episodes = state.gaps, state.lost_steps, \
-            state.episodes
+        stream.gaps, stream.lost_steps, stream.episodes = counters
+        stream.jumped_from, stream.held = jumped_from, held
         return stream
 
 
@@ -143,17 +205,22 @@ class ImitationLearner:
 
     ``em_options`` go to :class:`ImitationEM` (n_iter, tol, tau_prior, pi_prior, init). Every
     refit starts from a fresh initialisation drawn from ``rng``: warm starts lock in wrong actions,
-    since EM cannot revive a probability that has collapsed to near zero. :meth:`to_state` and
-    :meth:`load_state` hand everything it knows to another learner with the same settings.
+    since EM cannot revive a probability that has collapsed to near zero. ``max_step_jump`` is
+    how far ahead of a stream a step counter is believed (:class:`StreamTracker`).
+    :meth:`to_state` and :meth:`load_state` hand everything it knows to another learner with the
+    same settings.
     """
 
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None = None,
-                 rng: np.random.Generator | None = None, **em_options):
+                 rng: np.random.Generator | None = None,
+                 max_step_jump: int = settings.default("max_step_jump"), **em_options):
         self.n_states, self.n_actions, self.factoring = n_states, n_actions, factoring
         self.rng = rng if rng is not None else np.random.default_rng()
+        self.max_step_jump = max_step_jump
         self.em_options = em_options
         self.stats = TransitionCounts(n_states, n_actions)
-        self.mentor_stream, self.observer_stream = StreamTracker(), StreamTracker()
+        self.mentor_stream = StreamTracker(max_step_jump)
+        self.observer_stream = StreamTracker(max_step_jump)
         self.rejected: collections.Counter[str] = collections.Counter()
         # the estimate before any data (uniform); bad EM options fail here, not at the first refit
         self.model: ImitationEM = self._estimator(random_state=None).fit(self.stats)
@@ -186,25 +253,41 @@ class ImitationLearner:
     def invalid(self, step: int, state: int, action: int | None = None,
                 episode_start: bool = False) -> str | None:
         """What is wrong with a message by itself, whatever came before it (the reason), or None.
-        A receiver that holds messages back checks this first, so a bad one is never held."""
+        """
         if action is not None and not episode_start and not 0 <= action < self.n_actions:
             return "action_out_of_range"
         if not 0 <= state < self.n_states:
             return "state_out_of_range"
         return "negative_step" if step < 0 else None
 
+    def screen(self, who: str, step: int, state: int, action: int | None = None,
+               episode_start: bool = False) -> str | None:
+        """Why a message of stream ``who`` ("mentor" or "observer") must be rejected whatever
+        the stream does next: :meth:`invalid`, or ``step_jump`` (beyond the horizon); None if
+        it may be taken. A receiver that holds messages back checks this first, so such a
+        message is never held."""
+        stream = self.mentor_stream if who == "mentor" else self.observer_stream
+        return self.invalid(step, state, action, episode_start) or \
+            ("step_jump" if stream.beyond_horizon(step) else None)
+
     def _admit(self, who: str, stream: StreamTracker, step: int, state: int,
                episode_start: bool, action: int | None = None) -> Admission:
         """Check one message and record it in ``stream`` (accepted) or the counters (not)."""
-        reason = self.invalid(step, state, action, episode_start) or \
-            stream.check(step, episode_start)
-        if reason is None and stream.joins(step, episode_start) and \
-                not self._possible(stream.last_payload, state):
-            reason = "impossible_transition"
+        reason = self.screen(who, step, state, action, episode_start)
+        if reason is None:
+            held = stream.held
+            admission = stream.admit(step, episode_start, int(state), self._possible)
+            if admission.resumed:
+                # confirmed after all: its rejection is withdrawn
+                self.rejected[f"{who}_{held.reason}"] -= 1
+                if not self.rejected[f"{who}_{held.reason}"]:
+                    del self.rejected[f"{who}_{held.reason}"]
+            reason = admission.reason
+        else:
+            admission = Admission(reason)
         if reason is not None:
             self.rejected[f"{who}_{reason}"] += 1
-            return Admission(reason=reason)
-        return Admission(previous=stream.push(step, episode_start, int(state)))
+        return admission
 
     def _possible(self, state: int, next_state: int) -> bool:
         if self.factoring is None:
@@ -246,12 +329,20 @@ class ImitationLearner:
         """Continue from ``state``, the :meth:`to_state` of a learner with the same settings.
         Everything is checked before anything changes: a ValueError or TypeError (saying what
         is wrong) leaves the learner as it was."""
-        self._check_settings(state)
+        self.check_settings(state.settings)
+        if self.factoring is not None:
+            for name in ("location_of_state", "successor"):
+                if state.factoring is None or not np.array_equal(
+                        getattr(state.factoring, name), getattr(self.factoring, name)):
+                    raise ValueError(f"written for another factoring ({name} differs)")
         stats = TransitionCounts.from_arrays(state.counts)
         if (stats.n_states, stats.n_actions) != (self.n_states, self.n_actions):
             raise ValueError("the counts are for another state or action space")
-        streams = [StreamTracker.from_state(stream, self.n_states, who) for who, stream in
-                   (("mentor", state.mentor_stream), ("observer", state.observer_stream))]
+        streams = [StreamTracker.from_state(stream, self.n_states, who, self.max_step_jump,
+                                            n_transitions)
+                   for who, stream, n_transitions in (
+                       ("mentor", state.mentor_stream, stats.n_mentor),
+                       ("observer", state.observer_stream, stats.n_observer))]
         kind = type(self.rng.bit_generator)
         saved_kind = state.rng.get("bit_generator") if isinstance(state.rng, dict) else None
         if saved_kind != kind.__name__:
@@ -259,6 +350,7 @@ class ImitationLearner:
                              f"{kind.__name__}")
         kind().state = state.rng   # raises on a malformed state, leaving our stream alone
         model = self._estimator(random_state=None).load_state(state.model)
+        _check_estimate(model)
         if not isinstance(state.rejected, dict) or not all(
                 isinstance(k, str) and isinstance(v, int) and v >= 0
                 for k, v in state.rejected.items()):
@@ -273,8 +365,10 @@ class ImitationLearner:
         self.rejected.update(state.rejected)
         self.fits = state.fits
 
-    def _check_settings(self, state: LearnerState) -> None:
-        current, saved = self.settings, state.settings
+    def check_settings(self, saved: dict) -> None:
+        """A ValueError naming what differs unless ``saved`` are this learner's
+        :attr:`settings`."""
+        current = self.settings
         if not isinstance(saved, dict):
             raise ValueError("the settings must be a mapping")
         differing = sorted(k for k in current.keys() | saved.keys()
@@ -283,8 +377,22 @@ class ImitationLearner:
             described = "; ".join(f"{k}: checkpoint {saved.get(k)!r}, learner "
                                   f"{current.get(k)!r}" for k in differing)
             raise ValueError(f"written for other settings ({described})")
-        if self.factoring is not None:
-            for name in ("location_of_state", "successor"):
-                if state.factoring is None or not np.array_equal(
-                        getattr(state.factoring, name), getattr(self.factoring, name)):
-                    raise ValueError(f"written for another factoring ({name} differs)")
+
+
+def _check_estimate(model: ImitationEM) -> None:
+    """A ValueError unless pi and tau are distributions: finite, non-negative, every row summing
+    to 1 (as the receivers of learner/policy and learner/dynamics require)."""
+    tau = model.tau_
+    if not (np.all(np.isfinite(model.pi_)) and np.all(model.pi_ >= 0) and
+            np.allclose(model.pi_.sum(axis=1), 1.0, rtol=0.0, atol=NORMALISED_TOL)):
+        raise ValueError("the policy is not a distribution over actions in every state")
+    rows = tau.keys // tau.n_outcomes
+    n_rows = tau.n_contexts * tau.n_actions
+    listed = np.bincount(rows, minlength=n_rows)
+    totals = np.bincount(rows, weights=tau.values, minlength=n_rows) + \
+        (tau.n_outcomes - listed) * tau.default.ravel()
+    probabilities = np.concatenate([tau.values, tau.default.ravel()])
+    if not (np.all(np.isfinite(probabilities)) and np.all(probabilities >= 0) and
+            np.allclose(totals, 1.0, rtol=0.0, atol=NORMALISED_TOL)):
+        raise ValueError("the dynamics are not a distribution over outcomes for every context "
+                         "and action")

@@ -8,18 +8,21 @@ When to refit, every ``refit_every`` mentor steps:
 
 - ``sync``: when both streams have reached the next multiple of ``refit_every`` (the phase is
   complete). Messages beyond it are held back until that fit is done, so the fits see exactly the
-  data up to each phase whatever order the two streams arrive in.
+  data up to each phase whatever order the two streams arrive in. A stream has reached the phase
+  when its last step has, or when two consecutive steps beyond it are held (it went on without
+  the phase's last message): one message ahead, which anyone can forge, completes no phase.
 - ``free``: as soon as the mentor's step counter reaches (or, after lost messages, passes) the
-  next multiple; the observer's stream is taken as far as it has arrived.
+  next multiple; the observer's stream is taken as far as it has arrived. A mentor stream that
+  resumes from an earlier step (a restart) counts from there.
 """
 
 from __future__ import annotations
 
-import collections
 from dataclasses import asdict
 
 import numpy as np
 
+from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.learning.checkpoint import restore_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
@@ -31,20 +34,27 @@ from imitation_ros.seeding import component_rng
 class LearnerSession:
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None,
                  seed: int, run: int, refit_every: int, mode: str, em_options: dict,
-                 evaluation: Evaluation | None = None):
+                 evaluation: Evaluation | None = None,
+                 max_step_jump: int = settings.default("max_step_jump")):
         if refit_every < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
         self.learner = ImitationLearner(n_states, n_actions, factoring=factoring,
-                                        rng=component_rng(seed, "learner", run), **em_options)
+                                        rng=component_rng(seed, "learner", run),
+                                        max_step_jump=max_step_jump, **em_options)
         self.refit_every, self.sync = refit_every, mode == "sync"
         self.evaluation = evaluation
         self.target = refit_every
-        self.held = {"mentor": collections.deque(), "observer": collections.deque()}
+        #: sync mode: the messages beyond the phase, by stream in arrival order (at most
+        #: max_step_jump each), their steps, and whether two of those are consecutive
+        self.held: dict[str, list[MentorState | Experience]] = {"mentor": [], "observer": []}
+        self.held_steps: dict[str, set[int]] = {"mentor": set(), "observer": set()}
+        self.held_in_a_row = {"mentor": False, "observer": False}
         self.reward = self.mentor_reward = 0.0
 
     # -- evidence ------------------------------------------------------------------------------
     def reject(self, who: str, kind: str) -> None:
-        """Count a message that could not even be decoded (``kind`` from ContractError)."""
+        """Count a message of stream ``who`` the learner never saw: one that could not even be
+        decoded (``kind`` from ContractError), or a second one for a held step."""
         self.learner.rejected[f"{who}_{kind}"] += 1
 
     def mentor(self, msg: MentorState) -> None:
@@ -55,8 +65,7 @@ class LearnerSession:
         if previous is not None and self.evaluation is not None:
             mdp, actions = self.evaluation.mdp, self.evaluation.mentor.actions
             self.mentor_reward += float(mdp.rewards[previous, actions[previous]])
-        if admission.accepted and not self.sync and msg.episode_start and \
-                msg.step < self.target - self.refit_every:
+        if admission.resumed and not self.sync:
             # a restarted mentor counts from its new step
             self.target = (msg.step // self.refit_every + 1) * self.refit_every
 
@@ -69,14 +78,21 @@ class LearnerSession:
             self.reward += float(self.evaluation.mdp.rewards[previous, msg.action])
 
     def _hold(self, who: str, msg, action: int | None = None) -> bool:
-        """In sync mode, keep messages of the next phase until this phase's fit is done. A message
-        wrong by itself is not held but rejected at once: held, it would complete the phase."""
-        if self.sync and not self.learner.invalid(msg.step, msg.state, action,
-                                                  msg.episode_start) and \
-                (self.held[who] or msg.step > self.target):
-            self.held[who].append(msg)
-            return True
-        return False
+        """In sync mode, keep messages of the next phases until this phase's fit is done. A
+        message the learner must reject whatever comes next (wrong by itself, beyond the horizon)
+        is rejected at once instead, and so is one beyond max_step_jump held ones
+        (``held_full``)."""
+        if not self.sync or msg.step <= self.target or \
+                self.learner.screen(who, msg.step, msg.state, action, msg.episode_start):
+            return False
+        held, steps = self.held[who], self.held_steps[who]
+        if len(held) >= self.learner.max_step_jump:
+            self.reject(who, "held_full")
+        else:
+            self.held_in_a_row[who] |= msg.step - 1 in steps or msg.step + 1 in steps
+            held.append(msg)
+            steps.add(msg.step)
+        return True
 
     def restore(self, path) -> None:
         """Resume from a checkpoint of this learner (``learning/checkpoint.py``); the next fit is
@@ -90,8 +106,8 @@ class LearnerSession:
 
     # -- fitting -------------------------------------------------------------------------------
     def _reached(self, who: str, stream) -> bool:
-        return bool(self.held[who]) or (stream.last_step is not None and
-                                        stream.last_step >= self.target)
+        return self.held_in_a_row[who] or (stream.last_step is not None and
+                                           stream.last_step >= self.target)
 
     def fit_due(self) -> bool:
         if not self._reached("mentor", self.learner.mentor_stream):
@@ -106,12 +122,14 @@ class LearnerSession:
         self.reward = self.mentor_reward = 0.0
         self.target = (T // self.refit_every + 1) * self.refit_every
         if self.sync:
-            held, self.held = self.held, {"mentor": collections.deque(),
-                                          "observer": collections.deque()}
-            for msg in held["mentor"]:
-                self.mentor(msg)
-            for msg in held["observer"]:
-                self.experience(msg)
+            for who, feed in (("mentor", self.mentor), ("observer", self.experience)):
+                held = self.held[who]
+                self.held[who] = [msg for msg in held if msg.step > self.target]
+                steps = self.held_steps[who] = {msg.step for msg in self.held[who]}
+                self.held_in_a_row[who] = any(step + 1 in steps for step in steps)
+                for msg in held:
+                    if msg.step <= self.target:
+                        feed(msg)
         return values
 
     def values(self, T: int = 0, report: FitReport | None = None) -> dict:
@@ -127,6 +145,7 @@ class LearnerSession:
             "mentor_gaps": mentor.gaps, "mentor_lost_steps": mentor.lost_steps,
             "observer_gaps": observer.gaps, "observer_lost_steps": observer.lost_steps,
             "mentor_episodes": mentor.episodes, "observer_episodes": observer.episodes,
+            "mentor_held": len(self.held["mentor"]), "observer_held": len(self.held["observer"]),
             "rejected": sum(learner.rejected.values()),
             **{f"rejected_{kind}": n for kind, n in sorted(learner.rejected.items())},
             "em_iterations": 0 if report is None else report.iterations,

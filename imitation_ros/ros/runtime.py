@@ -13,9 +13,10 @@ from __future__ import annotations
 import re
 import signal
 import sys
-import threading
+import traceback
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Callable
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -86,24 +87,52 @@ def world_mdp(params) -> FlagWorldMDP:
         raise UserError(str(exc)) from None
 
 
+#: An error escaping a subscription callback is logged at most once per this many seconds.
+INTERNAL_ERROR_LOG_PERIOD = 5.0
+
+
+def guarded(node: Node, callback: Callable, count: Callable[[], None]) -> Callable:
+    """``callback`` with the last resort of a node's subscription around it: anything it raises
+    (but the KeyboardInterrupt and SystemExit of a stop) is logged with its traceback, at most
+    once per INTERNAL_ERROR_LOG_PERIOD s, and counted with ``count()`` (the node's
+    ``internal_error`` diagnostics), and the node goes on: no message can take it down."""
+
+    def last_resort(message) -> None:
+        try:
+            callback(message)
+        except Exception:
+            count()
+            node.get_logger().error(
+                f"internal error in {getattr(callback, '__name__', 'a callback')}, going on:\n"
+                f"{traceback.format_exc()}", throttle_duration_sec=INTERNAL_ERROR_LOG_PERIOD)
+
+    return last_resort
+
+
 class StopFlag:
-    """Set by SIGINT or SIGTERM; the spin loop checks it."""
+    """Set by SIGINT or SIGTERM; the spin loop checks it. The handler only assigns a flag: a lock
+    taken there (a threading.Event's) would deadlock were a second signal to interrupt the
+    handler while it holds it."""
 
     def __init__(self):
-        self._event = threading.Event()
+        self._set_by = None
         for sig in (signal.SIGINT, signal.SIGTERM):
             signal.signal(sig, self._set)
 
     def _set(self, signum, frame) -> None:
-        self._event.set()
+        self._set_by = signum
 
     def __bool__(self) -> bool:
-        return self._event.is_set()
+        return self._set_by is not None
 
 
 def run_node(node_class, args=None) -> int:
     """The standard main(): build the node, spin until a stop signal (or until the node sets
     ``finished``, as the replayer does at the end of its bag), shut down."""
+    # before rclpy.init: a stop signal once DDS runs must set the flag, not raise
+    # KeyboardInterrupt past the shutdown below (a process exiting with DDS threads alive can
+    # hang in a futex)
+    stop = StopFlag()
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:
@@ -113,7 +142,6 @@ def run_node(node_class, args=None) -> int:
         print(f"{node_class.__name__}: error: cannot start: {' '.join(reason.split())}",
               file=sys.stderr)
         return 2
-    stop = StopFlag()
     node = None
     try:
         node = node_class()

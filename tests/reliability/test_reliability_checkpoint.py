@@ -1,6 +1,10 @@
-"""Learner checkpoints: a restored learner continues exactly where the original was."""
+"""Learner checkpoints: a restored learner continues exactly where the original was; a damaged or
+crafted file is an error that changes nothing, found before it costs memory."""
 
+import io
 import json
+import struct
+import subprocess
 import zipfile
 
 import numpy as np
@@ -12,7 +16,10 @@ from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import restore_checkpoint, save_checkpoint
 from imitation_ros.learning.learner import Admission, ImitationLearner
+from imitation_ros.ros.monitor import RunMonitor, spin_until
 from imitation_ros.seeding import component_rng
+from support.reliability_support import reference_learner
+from support.ros_support import node_command
 
 EM_OPTIONS = {"n_iter": 60, "tol": 1e-6, "tau_prior": 1e-3, "pi_prior": 1e-2, "init": "random"}
 
@@ -209,3 +216,129 @@ def test_damaged_checkpoints_are_user_errors_and_change_nothing(mdp, tmp_path):
 def test_missing_checkpoint_is_a_user_error(mdp, tmp_path):
     with pytest.raises(UserError, match="no such checkpoint"):
         restore_checkpoint(make_learner(mdp, "unfactored"), tmp_path / "absent.npz")
+
+
+# -- crafted checkpoints: read like a message from anyone --------------------------------------
+def rewritten(good, out, **entries):
+    """A copy of the checkpoint ``good`` at ``out`` with ``entries`` (name: an array, or the raw
+    bytes of its .npy) in place of its own."""
+    with zipfile.ZipFile(good) as zf:
+        members = {name: zf.read(name) for name in zf.namelist()}
+    for name, value in entries.items():
+        members[f"{name}.npy"] = value if isinstance(value, bytes) else _npy_bytes(out.parent,
+                                                                                   value)
+    with zipfile.ZipFile(out, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    return out
+
+
+def claiming(path, name, size):
+    """``path`` with the uncompressed size its central directory gives entry ``name`` set to
+    ``size`` (the entry itself unchanged)."""
+    data = bytearray(path.read_bytes())
+    record = data.find(b"PK\x01\x02")
+    while data[record + 46:record + 46 + int.from_bytes(data[record + 28:record + 30],
+                                                        "little")] != name.encode():
+        record = data.find(b"PK\x01\x02", record + 1)
+    struct.pack_into("<I", data, record + 24, size)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def npy_header_only(shape):
+    """An .npy of float64 ``shape`` whose data is missing: the header alone."""
+    stream = io.BytesIO()
+    np.lib.format.write_array_header_1_0(stream, {"descr": "<f8", "fortran_order": False,
+                                                  "shape": shape})
+    return stream.getvalue()
+
+
+def crafted_checkpoints(learner, mdp, directory):
+    """(name, path, words its error must hold) of crafted files of a few KiB, for a
+    learner like ``learner`` (unfactored, in ``mdp``; its checkpoint, fitted once, underneath)."""
+    good = directory / "good.npz"
+    feed(learner, walk(mdp, seed=6, steps=40))
+    learner.fit()
+    save_checkpoint(learner, good)
+    with np.load(good) as npz:
+        pi, tau_default = npz["pi"], npz["tau_default"]
+        stream, scalars = npz["mentor_stream"], json.loads(str(npz["scalars"]))
+    negative = pi.copy()
+    negative[0] = [1.5, -0.5, 0.0, 0.0]
+    nan_tau = tau_default.copy()
+    nan_tau[3, 1] = np.nan
+    huge_step = stream.copy()
+    huge_step[0] = 10 ** 15
+    deep = "[" * 1500 + "]" * 1500          # (Python's recursion limit is 1000)
+    cases = [
+        ("deep settings JSON", {"settings": np.array(deep)}, "nested too deeply"),
+        ("deep scalars JSON", {"scalars": np.array(json.dumps({**scalars, "rejected": 0})[:-1] +
+                                                   ', "deep": ' + deep + "}")},
+         "nested too deeply"),
+        ("settings JSON too long", {"settings": np.array(" " * 5000)}, "more than"),
+        ("10^12-element header", {"tau_values": npy_header_only((10 ** 12,))},
+         "describes 8000000000000 bytes"),
+        ("policy larger than the learner's", {"pi": np.full((mdp.n_states + 1, 4), 0.25)},
+         "more than a checkpoint of this learner can"),
+        ("negative policy", {"pi": negative}, "policy is not a distribution"),
+        ("unnormalised policy", {"pi": pi * 2}, "policy is not a distribution"),
+        ("NaN dynamics", {"tau_default": nan_tau}, "dynamics are not a distribution"),
+        ("huge step", {"mentor_stream": huge_step}, "beyond the horizon"),
+    ]
+    out = [(name, rewritten(good, directory / f"crafted-{i}.npz", **entries), words)
+           for i, (name, entries, words) in enumerate(cases)]
+    gib = claiming(rewritten(good, directory / "crafted-gib.npz"), "pi.npy", 3 * 2 ** 30)
+    return out + [("3 GiB entry", gib, "claims 3221225472 bytes")]
+
+
+def test_crafted_checkpoints_are_refused_before_they_cost_memory(mdp, tmp_path):
+    target = saved_learner(mdp, tmp_path / "snapshot.npz", seed=7, steps=5)
+    before = target.to_state()
+    crafted = crafted_checkpoints(make_learner(mdp, "unfactored"), mdp, tmp_path)
+    for name, path, words in crafted:
+        data = path.read_bytes()
+        assert len(data) < 64 * 1024, name                # tiny, whatever it claims
+        with pytest.raises(UserError, match=words) as info:
+            restore_checkpoint(target, path)
+        assert str(path) in str(info.value) and "\n" not in str(info.value), name
+        assert path.read_bytes() == data, name
+    untouched = make_learner(mdp, "unfactored")
+    restore_checkpoint(untouched, tmp_path / "snapshot.npz")
+    assert_same_state(untouched, target)
+    assert target.to_state().fits == before.fits
+    assert len(crafted) == 10
+
+
+@pytest.mark.ros
+def test_em_learner_refuses_crafted_checkpoints_in_one_line(mdp, tmp_path, ros_context):
+    """Each crafted file, given to em_learner: one line, exit 2, nothing published, the file as
+    it was (the nodes run side by side, a monitor here listening for anything they publish)."""
+    context, executor = ros_context
+    monitor = RunMonitor(context=context, dynamics=True)
+    executor.add_node(monitor)
+    crafted = crafted_checkpoints(reference_learner("unfactored", 0), mdp, tmp_path)
+    picked = [c for c in crafted if c[0] in ("deep settings JSON", "10^12-element header",
+                                              "3 GiB entry", "negative policy", "NaN dynamics",
+                                              "huge step")]
+    before = {path: path.read_bytes() for _, path, _ in picked}
+    procs = [(name, path, words, subprocess.Popen(
+        node_command("em_learner", "-r", f"__node:=learner_{i}", "-p", "min_subscribers:=0",
+                     "-p", f"checkpoint_path:={path}"),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True))
+        for i, (name, path, words) in enumerate(picked)]
+    try:
+        for name, path, words, proc in procs:
+            _, stderr = proc.communicate(timeout=60)
+            lines = stderr.strip().splitlines()
+            assert proc.returncode == 2 and len(lines) == 1, (name, stderr)
+            assert str(path) in lines[0] and words in lines[0], (name, lines[0])
+            assert path.read_bytes() == before[path], name
+    finally:
+        for *_, proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    spin_until(executor, lambda: False, 1.0)     # anything published would have arrived
+    assert (monitor.fits, monitor.policy, monitor.dynamics) == ([], None, None)
+    assert not monitor.ignored

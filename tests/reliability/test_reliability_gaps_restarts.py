@@ -8,9 +8,11 @@
   transition between the two runs.
 - em_learner stopped by SIGTERM or killed by SIGKILL: restarted on its checkpoint it has the
   same estimate, and goes on exactly as if it had never stopped.
+- em_learner sent two SIGINTs 50 ms apart: it stops cleanly every time.
 """
 
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -250,3 +252,22 @@ def test_learner_resumes_from_its_checkpoint(nodes, ros_context, tmp_path, sig):
             fits_after.append(fit_summary(expected))
     assert [diagnostics_summary(v) for v in monitor.fits[1:]] == fits_after
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
+
+
+def test_two_sigints_50_ms_apart_stop_the_learner_cleanly(nodes):
+    """A terminal's Ctrl-C reaches a launched node and its launcher, which passes it on: two
+    SIGINTs close together. Each time the learner exits 0 within nodes.stop's bound (it once
+    hung there)."""
+    for attempt in range(3):
+        name = f"em_learner_{attempt}"
+        proc = nodes.start(name, node_command("em_learner", "-p", "mode:=free",
+                                              "-p", "min_subscribers:=0"))
+        deadline = time.monotonic() + WAIT
+        while "free mode" not in nodes.stderr(name) and time.monotonic() < deadline:
+            assert proc.poll() is None, nodes.describe()
+            time.sleep(0.05)
+        time.sleep(0.1 * attempt)        # at a different point of its spin loop each time
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.05)
+        assert nodes.stop(name, signal.SIGINT) == 0, nodes.describe()
+        assert "Traceback" not in nodes.stderr(name)

@@ -93,7 +93,26 @@ def fit_summary(learner: ImitationLearner) -> dict:
             "objective": learner.model.objective_}
 
 
+def comparable_metrics(metrics) -> dict:
+    """A fit's PhaseMetrics but its wall time, NaN (no visited state yet) as None so it
+    compares."""
+    return {k: None if isinstance(v, float) and math.isnan(v) else v
+            for k, v in asdict(metrics).items() if k != "fit_seconds"}
+
+
 def diagnostics_summary(values: dict) -> dict:
     return {key: values[key] for key in ("fit", "n_mentor", "n_observer", "n_distinct",
                                          "log_likelihood", "objective")}
 
+
+
+def free_reference_fits(learner: ImitationLearner, mentor, refit_every: int) -> list[dict]:
+    """What a free-mode learner does with a (clean) mentor stream alone: it refits whenever the
+    step reaches a multiple of refit_every. One dict per fit."""
+    fits = []
+    for step, start, state in mentor:
+        learner.observe_mentor(step, state, start)
+        if step and step % refit_every == 0:
+            learner.fit()
+            fits.append(fit_summary(learner))
+    return fits

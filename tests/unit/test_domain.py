@@ -1,11 +1,13 @@
 """Maps, the MDP's dynamics and rewards, the state encoding."""
 
+import json
+
 import numpy as np
 import pytest
 
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import MAX_STATES, MapError, flagworld, load_map, parse_map
-from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.domain.mdp import FlagWorldMDP, LocationFactoring, transition_operator
 
 N, E, S, W = range(4)
 
@@ -153,3 +155,79 @@ def test_max_states_raises_or_lowers_the_limit():
     with pytest.raises(MapError, match="more than the limit of 263"):
         parse_map(flagworld().text, max_states=263)
     assert FlagWorldMDP(parse_map(flagworld().text, max_states=264)).n_states == 264
+
+
+FLAG_MAPS = [flagworld().text, "S.F.\nF#..\n..FG\n", "SFG\n"]
+
+
+@pytest.mark.parametrize("text", FLAG_MAPS)
+def test_the_factoring_gives_every_next_state_of_the_dynamics(text):
+    mdp = FlagWorldMDP(parse_map(text))
+    factoring = mdp.factoring()
+    s = np.broadcast_to(np.arange(mdp.n_states)[:, None, None], mdp.next_states.shape)
+    np.testing.assert_array_equal(factoring.location_of_state, mdp.decode(np.arange(
+        mdp.n_states))[0])
+    np.testing.assert_array_equal(
+        factoring.successor(s, factoring.location_of_state[mdp.next_states]), mdp.next_states)
+
+
+def test_the_factoring_is_a_flag_cpt_of_one_number_per_location(mdp):
+    factoring = mdp.factoring()
+    assert factoring.n_locations == 33 and factoring.n_states == 264
+    loc = mdp.grid.location_index()
+    assert factoring.picked[loc[(0, 2)]] == 1 and factoring.picked[loc[(4, 6)]] == 2
+    assert np.count_nonzero(factoring.picked) == 3
+    # leaving the goal drops the flags held; entering a flag's cell adds its bit
+    goal = mdp.encode(mdp.goal_location, 0b111)
+    assert factoring.successor(goal, mdp.start_location) == mdp.start_state
+    assert factoring.successor(mdp.encode(loc[(0, 3)], 0b100), loc[(0, 2)]) == \
+        mdp.encode(loc[(0, 2)], 0b101)
+
+
+def test_the_factoring_round_trips_through_json_and_arrays(mdp):
+    factoring = mdp.factoring()
+    assert LocationFactoring.from_dict(json.loads(json.dumps(factoring.to_dict()))) == factoring
+    assert LocationFactoring.from_arrays(factoring.to_arrays()) == factoring
+    assert FlagWorldMDP(parse_map(FLAG_MAPS[1])).factoring() != factoring
+
+
+@pytest.mark.parametrize("change, words", [
+    ({"n_masks": 6}, "power of 2"),
+    ({"n_masks": 0}, "power of 2"),
+    ({"picked": [0, 9]}, "below n_masks"),
+    ({"picked": [-1, 0]}, "below n_masks"),
+    ({"picked": []}, "integers"),
+    ({"picked": [[0, 1]]}, "one per location"),
+    ({"picked": [0.5, 1]}, "integers"),
+    ({"clearing_location": 2}, "clearing_location"),
+    ({"clearing_location": 1.5}, "one integer"),
+])
+def test_a_bad_factoring_is_refused(change, words):
+    data = {"n_masks": 2, "picked": [0, 1], "clearing_location": 0, **change}
+    with pytest.raises(ValueError, match=words):
+        LocationFactoring.from_dict(data)
+    with pytest.raises(KeyError):
+        LocationFactoring.from_dict({"n_masks": 2, "picked": [0, 1]})
+
+
+def test_transition_outcomes_are_the_support_of_tau_in_any_blocks(mdp):
+    s, a, s_next, p = mdp.transition_outcomes()
+    dense = mdp.transition_matrix()
+    support = np.argwhere(dense > 0)
+    np.testing.assert_array_equal(np.stack([s, a, s_next], axis=1), support)
+    np.testing.assert_array_equal(p, dense[dense > 0])
+    blocks = [mdp.transition_outcomes(start, min(start + 50, mdp.n_states))
+              for start in range(0, mdp.n_states, 50)]
+    for whole, parts in zip((s, a, s_next, p), zip(*blocks)):
+        np.testing.assert_array_equal(whole, np.concatenate(parts))
+
+
+def test_policy_matrix_is_the_policy_weighted_transition_matrix(mdp):
+    policy = np.random.default_rng(0).dirichlet(np.ones(mdp.n_actions), size=mdp.n_states)
+    expected = np.einsum("sa,sat->st", policy, mdp.transition_matrix())
+    matrix = mdp.policy_matrix(policy)
+    assert matrix.has_canonical_format
+    np.testing.assert_allclose(matrix.toarray(), expected, rtol=0, atol=1e-15)
+    operator = transition_operator(mdp.next_states, mdp.probs)
+    np.testing.assert_array_equal(operator.toarray().reshape(mdp.transition_matrix().shape),
+                                  mdp.transition_matrix())

@@ -15,6 +15,7 @@ from imitation_ros.learning.em import ConvergenceMonitor, ImitationEM
 from imitation_ros.learning.evaluation import dynamics_errors, policy_errors
 from imitation_ros.learning.learner import (
     Admission,
+    Held,
     ImitationLearner,
     StreamState,
     StreamTracker,
@@ -158,11 +159,15 @@ def test_counts_for_another_model_are_refused():
 def test_learner_forms_no_transition_across_gaps_or_episode_starts():
     learner = ImitationLearner(10, 4, rng=np.random.default_rng(0))
     for step, state, start in [(0, 1, True), (1, 2, False), (3, 4, False), (4, 5, False),
-                               (0, 7, True), (1, 8, False)]:
+                               (6, 6, True)]:
         assert learner.observe_mentor(step, state, start).accepted
+    # a restart counting from 0 again is held until its next step confirms it
+    assert learner.observe_mentor(0, 7, True) == Admission("unconfirmed_restart")
+    assert learner.observe_mentor(1, 8) == Admission(previous=7, resumed=True)
     ms, mns, _ = learner.stats.mentor_arrays()
     assert sorted(zip(ms.tolist(), mns.tolist())) == [(1, 2), (4, 5), (7, 8)]
     assert learner.mentor_stream.gaps == 1 and learner.mentor_stream.lost_steps == 1
+    assert learner.mentor_stream.episodes == 3 and not learner.rejected
     assert learner.observe_mentor(1, 3) == Admission("repeated_step")
     assert learner.observe_mentor(0, 3) == Admission("backwards_step")
     assert learner.observe_mentor(2, 99) == Admission("state_out_of_range")
@@ -327,6 +332,15 @@ def untimed(state):
      "iteration count"),
     (lambda s: {"rejected": {"mentor_repeated_step": -1}}, "rejection counters"),
     (lambda s: {"fits": 1.5}, "fit count"),
+    (lambda s: {"model": dataclasses.replace(s.model, pi=s.model.pi * 2)},
+     "policy is not a distribution"),
+    (lambda s: {"model": dataclasses.replace(s.model, pi=-s.model.pi)},
+     "policy is not a distribution"),
+    (lambda s: {"model": dataclasses.replace(s.model, tau=dataclasses.replace(
+        s.model.tau, default=np.full_like(s.model.tau.default, np.nan)))},
+     "dynamics are not a distribution"),
+    (lambda s: {"mentor_stream": dataclasses.replace(s.mentor_stream, last_step=10 ** 15)},
+     "beyond the horizon"),
 ])
 def test_learner_state_that_does_not_fit_is_refused_and_changes_nothing(change, problem):
     mdp = FlagWorldMDP(flagworld())
@@ -353,18 +367,65 @@ def test_admissions_tell_rejections_starts_transitions_and_gaps_apart():
     assert learner.observe_observer(2, 6, 9) == Admission("action_out_of_range")
 
 
+def test_a_forged_step_beyond_the_horizon_is_never_adopted():
+    learner = ImitationLearner(10, 4, rng=np.random.default_rng(0), max_step_jump=100)
+    assert learner.observe_mentor(101, 1, True) == Admission("step_jump")   # ahead of 0
+    assert learner.observe_mentor(0, 1, True).accepted
+    for forged in ((10 ** 15, 3, False), (10 ** 15, 3, True), (101, 3, False)):
+        assert learner.observe_mentor(*forged) == Admission("step_jump")
+    assert learner.observe_mentor(1, 2) == Admission(previous=1)    # the real stream goes on
+    assert learner.observe_mentor(101, 3) == Admission()            # within the horizon: a gap
+    assert learner.rejected == {"mentor_step_jump": 4}
+    assert learner.mentor_stream.to_state() == StreamState(101, 3, 1, 99, 1, jumped_from=1)
+
+
+def test_a_forged_step_within_the_horizon_costs_one_transition():
+    learner = ImitationLearner(10, 4, rng=np.random.default_rng(0))
+    real = [(step, step % 10) for step in range(12)]
+    for step, state in real[:5]:
+        learner.observe_mentor(step, state, step == 0)
+    assert learner.observe_mentor(5000, 9) == Admission()           # forged: a gap
+    assert learner.observe_mentor(*real[5]) == Admission("backwards_step")   # held: inside it
+    assert learner.observe_mentor(*real[6]) == Admission(previous=5, resumed=True)
+    for step, state in real[7:]:
+        assert learner.observe_mentor(step, state).accepted
+    ms, mns, _ = learner.stats.mentor_arrays()
+    expected = {(s, s_next) for (_, s), (_, s_next) in zip(real, real[1:])} - {(4, 5)}
+    assert set(zip(ms.tolist(), mns.tolist())) == expected and not learner.rejected
+
+
+def test_a_forged_restart_is_dropped_when_the_stream_goes_on():
+    learner = ImitationLearner(10, 4, rng=np.random.default_rng(0))
+    for step in range(5):
+        learner.observe_mentor(step, step, step == 0)
+    assert learner.observe_mentor(0, 9, True) == Admission("unconfirmed_restart")
+    assert learner.observe_mentor(5, 5) == Admission(previous=4)
+    assert learner.observe_mentor(1, 9) == Admission("backwards_step")   # confirms nothing now
+    assert learner.rejected == {"mentor_unconfirmed_restart": 1, "mentor_backwards_step": 1}
+    assert learner.mentor_stream.episodes == 1 and learner.stats.n_mentor == 5
+
+
 def test_stream_state_round_trip_and_refusals():
     tracker = StreamTracker()
     for step, start in ((0, True), (1, False), (4, False)):
-        tracker.push(step, start, step + 10)
+        tracker.admit(step, start, step + 10, lambda s, s_next: True)
+    assert tracker.admit(2, False, 12, lambda s, s_next: True) == Admission("backwards_step")
     state = tracker.to_state()
-    assert state == StreamState(4, 14, 1, 2, 1)
+    assert state == StreamState(4, 14, 1, 2, 1, jumped_from=1, held=Held(2, 12, False))
     assert vars(StreamTracker.from_state(state, 15, "mentor")) == vars(tracker)
     fresh = StreamTracker()
     assert vars(StreamTracker.from_state(fresh.to_state(), 15, "mentor")) == vars(fresh)
     for bad, problem in ((StreamState(4, None, 1, 2, 1), "inconsistent"),
                          (StreamState(4, 15, 1, 2, 1), "out of range"),
                          (StreamState(-2, 3, 1, 2, 1), "out of range"),
-                         (StreamState(4, 14, 1, -2, 1), "out of range")):
+                         (StreamState(4, 14, 1, -2, 1), "out of range"),
+                         (StreamState(4, 14, 1, 2, 1, jumped_from=4), "out of range"),
+                         (StreamState(4, 14, 1, 2, 1, held=Held(5, 1, True)), "out of range")):
         with pytest.raises(ValueError, match=f"observer stream state is {problem}"):
             StreamTracker.from_state(bad, 15, "observer")
+    # 3 transitions, 1 gap and 1 episode: at most 5 jumps of max_jump steps each
+    for bad in (StreamState(51, 1, 1, 2, 1), StreamState(4, 14, 1, 10, 1)):
+        with pytest.raises(ValueError, match="beyond the horizon"):
+            StreamTracker.from_state(bad, 15, "mentor", max_jump=10, n_transitions=3)
+    assert StreamTracker.from_state(StreamState(50, 1, 1, 9, 1), 15, "mentor", max_jump=10,
+                                    n_transitions=3).last_step == 50

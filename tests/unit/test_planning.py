@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from imitation_ros.baselines.model import TabularModel
 from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
 from imitation_ros.control.planning import (
     deterministic_policy,
@@ -11,7 +12,7 @@ from imitation_ros.control.planning import (
     value_iteration,
 )
 from imitation_ros.domain.gridmap import flagworld
-from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.domain.mdp import FlagWorldMDP, transition_operator
 
 
 @pytest.fixture(scope="module")
@@ -79,3 +80,22 @@ def test_epsilon_schedule_decays_to_its_floor():
     assert schedule(10_000) == 0.05
     with pytest.raises(ValueError):
         EpsilonSchedule(half_life=0)
+
+
+def test_q_values_are_the_dense_bellman_backup(mdp):
+    values = np.random.default_rng(1).random(mdp.n_states)
+    expected = mdp.rewards + mdp.gamma * mdp.transition_matrix() @ values
+    operator = transition_operator(mdp.next_states, mdp.probs)
+    np.testing.assert_allclose(q_values(mdp, values), expected, rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(q_values(mdp, values, operator), q_values(mdp, values))
+
+
+def test_value_iteration_plans_on_any_model_of_the_layout(mdp):
+    # a model with five listed outcomes per pair, two of them of probability 0
+    model = TabularModel(np.concatenate([mdp.next_states, mdp.next_states[:, :, :2]], axis=2),
+                         np.concatenate([mdp.probs, np.zeros_like(mdp.probs[:, :, :2])],
+                                        axis=2), mdp.rewards, mdp.gamma)
+    values, q, policy = value_iteration(model)
+    expected_values, _, expected_policy = value_iteration(mdp)
+    np.testing.assert_array_equal(policy, expected_policy)
+    np.testing.assert_allclose(values, expected_values, rtol=0, atol=1e-12)

@@ -1,8 +1,9 @@
 """Property-based tests of the learner's stream handling against a simple reference.
 
-Random streams mix ordinary steps, gaps, repeats, backwards and negative steps, episode starts,
-out-of-range states and actions. The learner must count exactly the transitions between
-consecutive steps of one episode, and count every rejection by its kind.
+Random streams mix ordinary steps, gaps, repeats, backwards and negative steps, jumps beyond the
+horizon, episode starts (restarts counting from a small step again), out-of-range states and
+actions. The learner must count exactly the transitions between consecutive steps of one chain,
+count every rejection by its kind, and take a held-back message once its next one confirms it.
 """
 
 import collections
@@ -18,6 +19,10 @@ from imitation_ros.learning.learner import Admission, ImitationLearner
 PROPERTY = settings(max_examples=150, deadline=None)
 FACTORED_MDP = FlagWorldMDP(flagworld())
 FACTORING = FACTORED_MDP.factoring()
+#: A small horizon, so that the random walks cross it.
+HORIZON = 4
+#: A step change that is a forged message beyond the horizon: the publisher's own count goes on.
+FORGED = HORIZON + 2
 
 
 class ReferenceStream:
@@ -26,52 +31,76 @@ class ReferenceStream:
     def __init__(self, who, n_states, possible):
         self.who, self.n_states, self.possible = who, n_states, possible
         self.last = None            # (step, state) of the last accepted message
+        self.jumped_from = None     # the step before the chain's last jump ahead
+        self.held = None            # (step, state, restart) of a message that may be confirmed
         self.transitions = collections.Counter()
         self.rejected = collections.Counter()
         self.gaps = self.lost_steps = self.episodes = 0
 
-    def reason(self, step, start, state):
-        if not 0 <= state < self.n_states:
-            return "state_out_of_range"
-        if step < 0:
-            return "negative_step"
-        if start or self.last is None:
-            return None
-        if step == self.last[0]:
-            return "repeated_step"
-        if step < self.last[0]:
-            return "backwards_step"
-        if step == self.last[0] + 1 and not self.possible(self.last[1], state):
-            return "impossible_transition"
-        return None
+    def reject(self, reason):
+        self.rejected[f"{self.who}_{reason}"] += 1
+        return Admission(reason)
+
+    def transition(self, previous, state, action):
+        self.transitions[(previous, state) if action is None else (previous, action, state)] += 1
 
     def feed(self, step, start, state, action=None):
         """The admission the learner must return for this message."""
-        reason = self.reason(step, start, state)
-        if reason is not None:
-            self.rejected[f"{self.who}_{reason}"] += 1
-            return Admission(reason)
-        previous = None
-        if start or self.last is None:
+        if not 0 <= state < self.n_states:
+            return self.reject("state_out_of_range")
+        if step < 0:
+            return self.reject("negative_step")
+        if step - (self.last[0] if self.last else 0) > HORIZON:
+            return self.reject("step_jump")
+        held, self.held = self.held, None
+        if self.last is None or (start and step > self.last[0]):
             self.episodes += 1
-        elif step == self.last[0] + 1:
-            previous = self.last[1]
-            key = (previous, state) if action is None else (previous, action, state)
-            self.transitions[key] += 1
-        else:
+            self.jumped_from = self.last[0] if self.last and step > self.last[0] + 1 else None
+            self.last = (step, state)
+            return Admission()
+        last_step, last_state = self.last
+        if not start and step == last_step + 1:
+            if not self.possible(last_state, state):
+                return self.reject("impossible_transition")
+            self.transition(last_state, state, action)
+            self.last = (step, state)
+            return Admission(previous=last_state)
+        if not start and step > last_step:
             self.gaps += 1
-            self.lost_steps += step - self.last[0] - 1
-        self.last = (step, state)
-        return Admission(previous=previous)
+            self.lost_steps += step - last_step - 1
+            self.jumped_from = last_step
+            self.last = (step, state)
+            return Admission()
+        if held and not start and step == held[0] + 1 and self.possible(held[1], state):
+            self.rejected[f"{self.who}_{'unconfirmed_restart' if held[2] else 'backwards_step'}"] \
+                -= 1
+            if held[2]:
+                self.episodes += 1
+                self.jumped_from = None
+            self.transition(held[1], state, action)
+            self.last = (step, state)
+            return Admission(previous=held[1], resumed=True)
+        if start:
+            self.held = (step, state, True)
+            return self.reject("unconfirmed_restart")
+        if step == last_step:
+            return self.reject("repeated_step")
+        if self.jumped_from is not None and self.jumped_from < step:
+            self.held = (step, state, False)
+        return self.reject("backwards_step")
+
+
+def mostly_in(low, high):
+    """Integers in [low, high), and now and then just outside."""
+    return st.sampled_from(list(range(low, high)) * 6 + [low - 1, high])
 
 
 def events(n_states, n_actions):
     """(stream, step change, episode start, state, action) tuples; steps wander both ways."""
     return st.lists(st.tuples(st.sampled_from(["mentor", "observer"]),
-                              st.sampled_from([1] * 8 + [0, -1, -3, 2, 5]),
+                              st.sampled_from([1] * 8 + [0, -1, -3, 2, 5, FORGED]),
                               st.integers(0, 9).map(lambda x: x == 0),
-                              st.integers(-1, n_states),
-                              st.integers(-1, n_actions)),
+                              mostly_in(0, n_states), mostly_in(0, n_actions)),
                     max_size=120)
 
 
@@ -82,7 +111,9 @@ def run(learner, possible, stream_events):
     cursor = {"mentor": -1, "observer": -1}
     for who, change, start, state, action in stream_events:
         # a (re)started publisher may count from anywhere
-        step = cursor[who] = abs(change) if start else cursor[who] + change
+        step = abs(change) if start else cursor[who] + change
+        if change != FORGED:
+            cursor[who] = step
         if who == "mentor":
             assert learner.observe_mentor(step, state, start) == mentor.feed(step, start, state)
         elif not start and not 0 <= action < learner.n_actions:
@@ -114,7 +145,8 @@ def check(learner, mentor, observer, rejected_actions):
 @PROPERTY
 @given(st.integers(1, 6), st.integers(1, 4), st.data())
 def test_unfactored_streams_match_the_reference(n_states, n_actions, data):
-    learner = ImitationLearner(n_states, n_actions, rng=np.random.default_rng(0))
+    learner = ImitationLearner(n_states, n_actions, rng=np.random.default_rng(0),
+                               max_step_jump=HORIZON)
     stream_events = data.draw(events(n_states, n_actions), label="events")
     check(learner, *run(learner, lambda s, s_next: True, stream_events))
 
@@ -143,5 +175,5 @@ def factored_events(draw):
 def test_factored_streams_match_the_reference(stream_events):
     mdp = FACTORED_MDP
     learner = ImitationLearner(mdp.n_states, mdp.n_actions, factoring=mdp.factoring(),
-                               rng=np.random.default_rng(0))
+                               rng=np.random.default_rng(0), max_step_jump=HORIZON)
     check(learner, *run(learner, factored_possible, stream_events))

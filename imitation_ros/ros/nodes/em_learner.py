@@ -8,17 +8,33 @@ observer's epsilon schedule are read only with ``evaluate`` true, to report erro
 Publishes learner/policy after every fit (and the estimate before any data at start-up, which in
 sync mode releases phase 1), learner/diagnostics (one status per fit) and learner/dynamics at
 shutdown and, if ``dynamics_every`` > 0, every that many fits.
+
+Anyone on the domain may publish on the streams, so the intake is built to be cheap and fair
+(:class:`RawStream`): messages are taken raw and checked byte by byte against the contract's
+layout before anything is decoded, and each stream is read with a reliable KEEP_ALL history, which
+acknowledges a message only once it is taken: every publisher waits in its own history, and a
+publisher flooding the topic cannot push another's messages out of a shared queue. A status
+whose rejections or errors grew since the last one is a WARN; a stream rejecting more than
+FLOOD_RATE messages a second is named in it (``flood``), with the publishers DDS lists on its
+topic (rclpy says which publisher sent a message no more than who may have).
 """
 
 from __future__ import annotations
 
 import json
+import struct
 import sys
+import time
+import traceback
 from dataclasses import asdict
 from pathlib import Path
+from types import SimpleNamespace
 
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
+from rclpy.serialization import deserialize_message, serialize_message
 
 from imitation_ros.config import em_settings, epsilon_schedule
 from imitation_ros.control.mentor import Mentor
@@ -28,14 +44,87 @@ from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.session import LearnerSession
 from imitation_ros.ros import contract
-from imitation_ros.ros.nodes.simulator import WAIT_PERIOD
-from imitation_ros.ros.runtime import declare, run_node, world_mdp
+from imitation_ros.ros.nodes.simulator import WAIT_PERIOD, LogThrottle
+from imitation_ros.ros.runtime import declare, guarded, run_node, world_mdp
 
 #: Rejected messages are logged at most once per this many seconds (the diagnostics count all).
 REJECTION_LOG_PERIOD = 5.0
 #: How long shutdown waits for subscribers to acknowledge the final estimate.
 #: (a lost fragment of a large message is resent at Fast DDS's 3 s heartbeat)
 FINAL_ACK_SECONDS = 5.0
+#: A stream rejecting more messages a second than this (between two statuses) is flooded.
+FLOOD_RATE = 100.0
+#: CDR's little-endian encapsulation: how every rclpy publisher on this kind of machine writes.
+CDR_LE = b"\x00\x01"
+#: Values of the template messages RawStream checks its offsets with (none 0, all distinct).
+TEMPLATE_VALUES = (0x0102030405060708, True, 0x1112131415161718, 0x2122232425262728)
+
+
+def _aligned(offset: int, alignment: int) -> int:
+    return -(-offset // alignment) * alignment
+
+
+class RawStream:
+    """How the learner reads one stream topic: raw, checked against the contract before decoding.
+
+    A contract message has one dimension, one label, a fixed number of int64 values: in
+    little-endian CDR its layout bytes are those of any other (only the alignment padding, which
+    CDR leaves unset, may differ). So a message whose layout bytes are the contract's is decoded
+    from its values alone, and any other little-endian one breaks the layout and is rejected
+    (``bad_layout``) without being deserialized: garbage costs a comparison of some 50 bytes.
+    Another encoding goes the whole way (deserialized, then decoded), and so does everything
+    should this rmw serialize the template otherwise than these offsets say.
+    """
+
+    def __init__(self, topic: contract.Topic, template, decode):
+        self.topic, self.decode = topic, decode
+        raw = serialize_message(template)
+        label = template.layout.dim[0].label.encode()
+        n_values = len(template.data)
+        # offsets past the 4-byte encapsulation: dimension count, label length, label and NUL;
+        # (4-aligned) size, stride, data_offset, value count; (8-aligned) the values
+        after_label = 8 + len(label) + 1
+        counts = _aligned(after_label, 4)
+        values = _aligned(counts + 16, 8)
+        self.size = 4 + values + 8 * n_values
+        self.layout_bytes = ((4, 4 + after_label), (4 + counts, 4 + counts + 16))
+        self.template = raw
+        self.values_at, self.values_format = 4 + values, f"<{n_values}q"
+        dim = template.layout.dim[0]
+        self.layout = SimpleNamespace(dim=[SimpleNamespace(label=dim.label, size=dim.size,
+                                                           stride=dim.stride)],
+                                      data_offset=template.layout.data_offset)
+        self.fast = raw[:2] == CDR_LE and len(raw) == self.size and tuple(template.data) == \
+            struct.unpack_from(self.values_format, raw, self.values_at)
+
+    def read(self, raw: bytes):
+        """The decoded message (the contract's plain value), or a ContractError."""
+        if self.fast and raw[:2] == CDR_LE:
+            if len(raw) != self.size or any(raw[a:b] != self.template[a:b]
+                                            for a, b in self.layout_bytes):
+                raise contract.ContractError("bad_layout", f"{self.topic.name}: not the "
+                                                           "contract's layout")
+            values = struct.unpack_from(self.values_format, raw, self.values_at)
+            return self.decode(SimpleNamespace(layout=self.layout, data=values))
+        try:
+            msg = deserialize_message(raw, self.topic.msg_type)
+        except RuntimeError as exc:     # rmw's: not CDR of this type at all
+            raise contract.ContractError("bad_layout", f"{self.topic.name}: {exc}") from None
+        return self.decode(msg)
+
+
+def _publisher_name(info) -> str:
+    """A publisher's node (namespace and name), or its GID while discovery has no node for it."""
+    if info.node_name.startswith("_NODE_NAME_UNKNOWN"):
+        return "gid:" + ".".join(f"{byte:02x}" for byte in info.endpoint_gid)
+    return f"{info.node_namespace.rstrip('/')}/{info.node_name}"
+
+
+def stream_qos(topic: contract.Topic) -> QoSProfile:
+    """The learner's QoS for a stream: the contract's reliability and durability (so it matches
+    what the simulators offer), KEEP_ALL history (see the module's docstring)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=topic.qos.reliability,
+                      durability=topic.qos.durability)
 
 
 class EMLearner(Node):
@@ -57,25 +146,53 @@ class EMLearner(Node):
         em_options = asdict(em_settings(p))
         try:
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
-                                          p.refit_every, mode, em_options, evaluation)
+                                          p.refit_every, mode, em_options, evaluation,
+                                          max_step_jump=p.max_step_jump)
         except ValueError as exc:
             raise UserError(str(exc)) from None
         self._restore_checkpoint()
         self.rejections_logged = sum(self.session.learner.rejected.values())
+        self.rejection_log = LogThrottle(REJECTION_LOG_PERIOD)
+        self.internal_errors = self.checkpoint_errors = 0
+        #: what the last status reported: its time, rejections by stream and its errors
+        self.reported = (time.monotonic(), self._rejected_by_stream(), 0)
         self.policy_pub = self._publisher(contract.POLICY)
         self.dynamics_pub = self._publisher(contract.DYNAMICS)
         self.diagnostics_pub = self._publisher(contract.DIAGNOSTICS)
-        self.create_subscription(contract.MENTOR_STATE.msg_type, contract.MENTOR_STATE.name,
-                                 self._on_mentor, contract.MENTOR_STATE.qos)
-        self.create_subscription(contract.OBSERVER_EXPERIENCE.msg_type,
-                                 contract.OBSERVER_EXPERIENCE.name, self._on_experience,
-                                 contract.OBSERVER_EXPERIENCE.qos)
+        self.streams = {
+            "mentor": self._subscribe(RawStream(contract.MENTOR_STATE,
+                                                contract.encode_mentor_state(*TEMPLATE_VALUES[:3]),
+                                                contract.decode_mentor_state),
+                                      "mentor", self.session.mentor),
+            "observer": self._subscribe(RawStream(contract.OBSERVER_EXPERIENCE,
+                                                  contract.encode_experience(*TEMPLATE_VALUES),
+                                                  contract.decode_experience),
+                                        "observer", self.session.experience)}
         self.start_timer = self.create_timer(WAIT_PERIOD, self._start)
         self.get_logger().info(f"{mode} mode, {p.model} model, {n_states} states, "
                                f"refit every {p.refit_every} mentor steps")
 
     def _publisher(self, topic: contract.Topic):
         return self.create_publisher(topic.msg_type, topic.name, topic.qos)
+
+    def _subscribe(self, stream: RawStream, who: str, feed):
+        """Subscribe raw to ``stream``'s topic: each message read, fed to the session (or its
+        rejection counted) and any fit it completes done, under the last-resort guard."""
+
+        def on_message(raw: bytes) -> None:
+            try:
+                feed(stream.read(raw))
+            except contract.ContractError as exc:
+                self.session.reject(who, exc.kind)
+            self._fit_if_due()
+
+        on_message.__name__ = f"the {stream.topic.name} callback"
+        return self.create_subscription(stream.topic.msg_type, stream.topic.name,
+                                        guarded(self, on_message, self._count_internal_error),
+                                        stream_qos(stream.topic), raw=True)
+
+    def _count_internal_error(self) -> None:
+        self.internal_errors += 1
 
     def _factoring(self, mdp) -> LocationFactoring:
         path = self.params.factoring_file
@@ -103,8 +220,15 @@ class EMLearner(Node):
                                    f"{learner.stats.n_observer} observer transitions")
 
     def _save_checkpoint(self) -> None:
+        """Write the checkpoint; a file that cannot be written (disk full, directory gone) is
+        logged and counted (``checkpoint_errors``), and learning goes on."""
         if self.params.checkpoint_path:
-            save_checkpoint(self.session.learner, self.params.checkpoint_path)
+            try:
+                save_checkpoint(self.session.learner, self.params.checkpoint_path)
+            except (UserError, OSError) as exc:
+                self.checkpoint_errors += 1
+                self.get_logger().error(f"checkpoint not written: {exc}",
+                                        throttle_duration_sec=REJECTION_LOG_PERIOD)
 
     # -- streams -------------------------------------------------------------------------------
     def _start(self) -> None:
@@ -114,27 +238,16 @@ class EMLearner(Node):
             self.start_timer.cancel()
             self._publish_fit(self.session.values(self.session.target - self.params.refit_every))
 
-    def _on_mentor(self, msg) -> None:
-        try:
-            self.session.mentor(contract.decode_mentor_state(msg))
-        except contract.ContractError as exc:
-            self.session.reject("mentor", exc.kind)
-        self._fit_if_due()
-
-    def _on_experience(self, msg) -> None:
-        try:
-            self.session.experience(contract.decode_experience(msg))
-        except contract.ContractError as exc:
-            self.session.reject("observer", exc.kind)
-        self._fit_if_due()
-
     def _fit_if_due(self) -> None:
         while self.session.fit_due():
             values = self.session.fit()
             every = self.params.checkpoint_every
-            if every > 0 and values["fit"] % every == 0:
-                self._save_checkpoint()     # first: a fit anyone has seen survives a crash
-            self._publish_fit(values)
+            try:
+                if every > 0 and values["fit"] % every == 0:
+                    self._save_checkpoint()     # first: a fit anyone has seen survives a crash
+            finally:
+                # published whatever became of the checkpoint: the lockstep waits for it
+                self._publish_fit(values)
             every = self.params.dynamics_every
             if every > 0 and values["fit"] % every == 0:
                 self.dynamics_pub.publish(contract.encode_dynamics(self.session.dynamics()))
@@ -144,22 +257,49 @@ class EMLearner(Node):
         """Log the rejection counts when they have grown, at most every REJECTION_LOG_PERIOD s."""
         rejected = self.session.learner.rejected
         total = sum(rejected.values())
-        if total > self.rejections_logged:
+        if total > self.rejections_logged and self.rejection_log():
             self.rejections_logged = total
             kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(rejected.items()))
-            self.get_logger().warning(f"{total} stream messages rejected so far ({kinds})",
-                                      throttle_duration_sec=REJECTION_LOG_PERIOD)
+            self.get_logger().warning(f"{total} stream messages rejected so far ({kinds})")
+
+    def _rejected_by_stream(self) -> dict[str, int]:
+        rejected = self.session.learner.rejected
+        return {who: sum(n for kind, n in rejected.items() if kind.startswith(f"{who}_"))
+                for who in ("mentor", "observer")}
 
     def _publish_fit(self, values: dict) -> None:
         stamp = self.get_clock().now().to_msg()
         self.policy_pub.publish(contract.encode_policy(self.session.learner.pi_hat))
         message = f"fit {values['fit']} at T={values['T']}"
+        now, rejected, errors = time.monotonic(), self._rejected_by_stream(), \
+            self.internal_errors + self.checkpoint_errors
+        then, rejected_then, errors_then = self.reported
+        self.reported = (now, rejected, errors)
+        values = {**values, "internal_error": self.internal_errors,
+                  "checkpoint_errors": self.checkpoint_errors}
+        warn = errors > errors_then
+        for who, n in rejected.items():
+            rate = (n - rejected_then[who]) / max(now - then, 1e-3)
+            values[f"{who}_rejected_per_s"] = rate
+            warn |= n > rejected_then[who]
+            if rate > FLOOD_RATE:
+                topic = self.streams[who].topic_name
+                publishers = sorted(_publisher_name(info)
+                                    for info in self.get_publishers_info_by_topic(topic))
+                values.update(flood=topic, flood_publishers=" ".join(publishers))
+                message += f"; flood on {topic}: {rate:.0f} rejected/s, its publishers " \
+                           f"{', '.join(publishers)}"
+                self.get_logger().warning(message, throttle_duration_sec=REJECTION_LOG_PERIOD)
+        level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
         self.diagnostics_pub.publish(contract.encode_diagnostics(
-            self.get_fully_qualified_name(), message, values, stamp=stamp))
+            self.get_fully_qualified_name(), message, values, level=level, stamp=stamp))
 
     def on_shutdown(self) -> None:
         """Write the checkpoint, publish the final tau and give subscribers a moment to take it."""
-        self._save_checkpoint()
+        try:
+            self._save_checkpoint()
+        except Exception:       # what the subscriptions' guard catches during the run
+            self.get_logger().error(f"final checkpoint not written:\n{traceback.format_exc()}")
         self.dynamics_pub.publish(contract.encode_dynamics(self.session.dynamics()))
         self.dynamics_pub.wait_for_all_acked(Duration(seconds=FINAL_ACK_SECONDS))
         self.get_logger().info(f"{self.session.learner.fits} fits")

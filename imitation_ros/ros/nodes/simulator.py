@@ -10,6 +10,10 @@ its stream topic and the learner's first estimate has arrived (free mode: unless
   simulator that hears no new policy ``resend_after`` seconds after finishing a phase sends that
   message again (a learner that did get it ignores the repeat, counted as ``repeated_step``);
 - ``free``: one step per timer tick at ``rate`` Hz, up to ``t_max`` (0 = no limit).
+
+learner/policy is read with a reliable KEEP_ALL history (acknowledged once taken), so a publisher
+flooding the topic cannot push the learner's estimate out of a shared queue before it is taken;
+an error escaping the policy callback is logged, counted (``internal_error``) and survived.
 """
 
 from __future__ import annotations
@@ -20,14 +24,31 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
 
 from imitation_ros.ros import contract
-from imitation_ros.ros.runtime import declare, world_mdp
+from imitation_ros.ros.runtime import declare, guarded, world_mdp
 
 #: How often a waiting simulator checks whether its subscribers have arrived.
 WAIT_PERIOD = 0.02
 #: Rejected policies are logged at most once per this many seconds (the diagnostics count all).
 REJECTION_LOG_PERIOD = 5.0
+
+
+class LogThrottle:
+    """Whether to log now: yes at most once per ``period`` seconds. Asked before a log call that
+    could come once per received message: an rclpy log call inspects its caller's frame every
+    time, throttled or not (some 0.2 ms), and a flood of messages would spend its time there."""
+
+    def __init__(self, period: float):
+        self.period, self.next = period, 0.0
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now < self.next:
+            return False
+        self.next = now + self.period
+        return True
 
 
 class SimulatorNode(Node):
@@ -54,9 +75,15 @@ class SimulatorNode(Node):
                                             self.stream_topic.qos)
         self.pose = self.create_publisher(self.pose_topic.msg_type, self.pose_topic.name,
                                           self.pose_topic.qos)
-        self.create_subscription(contract.POLICY.msg_type, contract.POLICY.name,
-                                 self._on_policy_message, contract.POLICY.qos)
         self.rejected: collections.Counter[str] = collections.Counter()
+        self.rejection_log = LogThrottle(REJECTION_LOG_PERIOD)
+        self.internal_errors = 0
+        qos = contract.POLICY.qos
+        self.create_subscription(contract.POLICY.msg_type, contract.POLICY.name,
+                                 guarded(self, self._on_policy_message, self._internal_error),
+                                 QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                                            reliability=qos.reliability,
+                                            durability=qos.durability))
         self.diagnostics = self.create_publisher(self.diagnostics_topic.msg_type,
                                                  self.diagnostics_topic.name,
                                                  self.diagnostics_topic.qos)
@@ -138,13 +165,22 @@ class SimulatorNode(Node):
     def _reject(self, exc: contract.ContractError) -> None:
         """Count a policy that is not one, log it (throttled) and report the counts."""
         self.rejected[exc.kind] += 1
-        self.get_logger().warning(f"ignoring a learner/policy message ({exc.kind}): {exc}",
-                                  throttle_duration_sec=REJECTION_LOG_PERIOD)
+        if self.rejection_log():
+            self.get_logger().warning(f"ignoring a learner/policy message ({exc.kind}): {exc}")
+        self._report(f"rejected a {contract.POLICY.name} message: {exc}")
+
+    def _internal_error(self) -> None:
+        self.internal_errors += 1
+        self._report(f"internal error on a {contract.POLICY.name} message")
+
+    def _report(self, message: str) -> None:
+        """A WARN status with the counts of what went wrong with learner/policy messages."""
         values = {"rejected": sum(self.rejected.values()), "policies": self.policies, "t": self.t,
+                  "internal_error": self.internal_errors,
                   **{f"rejected_policy_{kind}": n for kind, n in sorted(self.rejected.items())}}
         self.diagnostics.publish(contract.encode_diagnostics(
-            self.get_fully_qualified_name(), f"rejected a {contract.POLICY.name} message: {exc}",
-            values, level=DiagnosticStatus.WARN, stamp=self.get_clock().now().to_msg()))
+            self.get_fully_qualified_name(), message, values, level=DiagnosticStatus.WARN,
+            stamp=self.get_clock().now().to_msg()))
 
     def on_shutdown(self) -> None:
         """Nothing to flush: every step was published when taken."""
