@@ -119,8 +119,8 @@ def _entry_bytes(learner: ImitationLearner) -> dict[str, int]:
                 "pi": S * A, "tau_shape": 3, "tau_keys": C * A * C, "tau_values": C * A * C,
                 "tau_default": C * A, "counts_shape": 2, "counts_mentor_keys": S * S,
                 "counts_mentor_counts": S * S, "counts_observer_keys": S * A * S,
-                "counts_observer_counts": S * A * S, "factoring_location_of_state": S,
-                "factoring_successor": S * C}
+                "counts_observer_counts": S * A * S, "factoring_n_masks": 1,
+                "factoring_picked": C, "factoring_clearing_location": 1}
     # numbers take 8 bytes at most, characters 4 (numpy's str arrays are UCS-4)
     return {"scalars": 4 * (SCALARS_CHARS + HISTORY_CHARS * history),
             **{name: 8 * n for name, n in elements.items()}}
@@ -202,8 +202,7 @@ def _encode(state: LearnerState) -> dict[str, np.ndarray]:
     }
     arrays.update({f"counts_{k}": v for k, v in state.counts.items()})
     if state.factoring is not None:
-        arrays["factoring_location_of_state"] = state.factoring.location_of_state
-        arrays["factoring_successor"] = state.factoring.successor
+        arrays.update({f"factoring_{k}": v for k, v in state.factoring.to_arrays().items()})
     return arrays
 
 
@@ -228,8 +227,9 @@ def _decode(arrays: dict[str, np.ndarray]) -> LearnerState:
     saved_settings = json.loads(str(arrays["settings"]))
     scalars = json.loads(str(arrays["scalars"]))
     factored = isinstance(saved_settings, dict) and saved_settings.get("factored")
-    factoring = LocationFactoring(arrays["factoring_location_of_state"],
-                                  arrays["factoring_successor"]) if factored else None
+    factoring = LocationFactoring.from_arrays(
+        {k: arrays[f"factoring_{k}"] for k in ("n_masks", "picked", "clearing_location")}) \
+        if factored else None
     return LearnerState(
         settings=saved_settings, factoring=factoring,
         counts={k[len("counts_"):]: v for k, v in arrays.items() if k.startswith("counts_")},

@@ -293,7 +293,7 @@ class ImitationLearner:
         if self.factoring is None:
             return True
         loc = self.factoring.location_of_state[next_state]
-        return bool(self.factoring.successor[state, loc] == next_state)
+        return bool(self.factoring.successor(state, loc) == next_state)
 
     # -- estimation ----------------------------------------------------------------------------
     def fit(self) -> FitReport:
@@ -330,11 +330,8 @@ class ImitationLearner:
         Everything is checked before anything changes: a ValueError or TypeError (saying what
         is wrong) leaves the learner as it was."""
         self.check_settings(state.settings)
-        if self.factoring is not None:
-            for name in ("location_of_state", "successor"):
-                if state.factoring is None or not np.array_equal(
-                        getattr(state.factoring, name), getattr(self.factoring, name)):
-                    raise ValueError(f"written for another factoring ({name} differs)")
+        if self.factoring is not None and state.factoring != self.factoring:
+            raise ValueError("written for another factoring (its flags' CPT differs)")
         stats = TransitionCounts.from_arrays(state.counts)
         if (stats.n_states, stats.n_actions) != (self.n_states, self.n_actions):
             raise ValueError("the counts are for another state or action space")

@@ -152,7 +152,7 @@ def test_unfactored_streams_match_the_reference(n_states, n_actions, data):
 
 
 def factored_possible(state, next_state):
-    return FACTORING.successor[state, FACTORING.location_of_state[next_state]] == next_state
+    return FACTORING.successor(state, FACTORING.location_of_state[next_state]) == next_state
 
 
 @st.composite
@@ -163,7 +163,7 @@ def factored_events(draw):
     out, last = [], {"mentor": mdp.start_state, "observer": mdp.start_state}
     for who, change, start, state, action in raw:
         if 0 <= state < mdp.n_states and draw(st.integers(0, 3)) > 0:
-            state = int(FACTORING.successor[last[who], state % mdp.n_locations])
+            state = int(FACTORING.successor(last[who], state % mdp.n_locations))
         if 0 <= state < mdp.n_states:
             last[who] = state
         out.append((who, change, start, state, action))
