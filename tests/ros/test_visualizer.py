@@ -49,8 +49,7 @@ def walks(steps: int, seed: int = 5):
 
 
 class Scene:
-    """The test's side: publishers of the visualizer's inputs and the markers received (with
-    RViz's default QoS)."""
+    """The test's side: publishers of the visualizer's inputs and the markers received."""
 
     def __init__(self, context, executor):
         self.node = Node("visualizer_test", context=context)
@@ -60,9 +59,11 @@ class Scene:
                      for topic in (contract.MAP, contract.POLICY, contract.MENTOR_STATE,
                                    contract.OBSERVER_EXPERIENCE)}
         self.received = []
+        # transient-local, as the markers are published: a subscription matched after the one
+        # publication of a change still gets it (RViz's default QoS is checked on the poses)
         self.node.create_subscription(contract.POLICY_MARKERS.msg_type,
                                       contract.POLICY_MARKERS.name, self.received.append,
-                                      RVIZ_DEFAULT_QOS)
+                                      contract.POLICY_MARKERS.qos)
 
     def wait_matched(self, alive) -> None:
         """Until the visualizer listens to every input and its markers' publisher is known here

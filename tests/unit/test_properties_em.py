@@ -40,10 +40,10 @@ def factored_problems(draw):
     state, location = st.integers(0, mdp.n_states - 1), st.integers(0, mdp.n_locations - 1)
     stats = TransitionCounts(mdp.n_states, mdp.n_actions)
     for s, l_next, n in draw(st.lists(st.tuples(state, location, counts), max_size=20)):
-        stats.add_mentor(s, factoring.successor[s, l_next], n)
+        stats.add_mentor(s, factoring.successor(s, l_next), n)
     for s, a, l_next, n in draw(st.lists(st.tuples(state, st.integers(0, 3), location, counts),
                                          max_size=20)):
-        stats.add_observer(s, a, factoring.successor[s, l_next], n)
+        stats.add_observer(s, a, factoring.successor(s, l_next), n)
     return stats, factoring
 
 
