@@ -21,8 +21,9 @@ stage began (what the stage itself needed at most). The stages:
 Policy evaluation is compared on the system (I - gamma P_pi) V = r_pi of the observer's policy
 around a random estimate: ``spsolve`` (what :func:`evaluate_policy` does), iterative evaluation
 (V <- r_pi + gamma P_pi V, stopped as value iteration stops) and, where the matrix fits (S <=
-DENSE_MAX), a dense solve. ``linear_ratio`` of a stage is its growth in wall time from 10^4 to
-10^6 states divided by the growth of S: 1 is linear, the target is at most 2.
+DENSE_MAX), a dense solve. ``linear_ratio`` of a stage is its growth in CPU time from 10^4 to
+10^6 states divided by the growth of S: 1 is linear, the target is at most 2. Times are compared
+in CPU seconds: on a machine shared with other jobs the wall time of a stage depends on them.
 
 The full run writes the log-log plot ``docs/scale/scale.png``; ``--quick`` stops at 10^4
 states with T = 1000 and writes no plot.
@@ -205,18 +206,18 @@ def measure_size(n_cells: int, n_flags: int, steps: int, protocol: bool) -> dict
 
 
 def linear_ratios(sizes: list[dict]) -> dict[str, float]:
-    """Per stage: its wall-time growth from the second size (10^4 states; the first if there are
+    """Per stage: its CPU-time growth from the second size (10^4 states; the first if there are
     only two) to the largest, over the growth of S (1 = linear)."""
     small, large = sizes[1 if len(sizes) > 2 else 0], sizes[-1]
     growth = large["n_states"] / small["n_states"]
     ratios = {}
     for stage in STAGES:
         if stage in small["stages"] and stage in large["stages"]:
-            ratios[stage] = large["stages"][stage]["wall_s"] / \
-                max(small["stages"][stage]["wall_s"], 1e-9) / growth
+            ratios[stage] = large["stages"][stage]["cpu_s"] / \
+                max(small["stages"][stage]["cpu_s"], 1e-9) / growth
     for solver in ("spsolve", "iterative"):
-        ratios[solver] = large["solvers"][solver]["wall_s"] / \
-            max(small["solvers"][solver]["wall_s"], 1e-9) / growth
+        ratios[solver] = large["solvers"][solver]["cpu_s"] / \
+            max(small["solvers"][solver]["cpu_s"], 1e-9) / growth
     return ratios
 
 
@@ -233,15 +234,17 @@ def plot(result: dict, path: Path) -> None:
     series["spsolve (one policy)"] = [r["solvers"]["spsolve"] for r in sizes]
     series["iterative evaluation"] = [r["solvers"]["iterative"] for r in sizes]
     series["dense solve"] = [r["solvers"].get("dense") for r in sizes]
-    for name, rows in series.items():
+    colours = plt.get_cmap("tab20").colors
+    for number, (name, rows) in enumerate(series.items()):
         have = [i for i, row in enumerate(rows) if row is not None]
         if not have:
             continue
-        style = "s" if len(have) == 1 else "o-"
-        left.plot(states[have], [rows[i]["wall_s"] for i in have], style, label=name)
-        right.plot(states[have], [max(rows[i]["peak_mb"], 0.1) for i in have], style,
-                   label=name)
-    for axis, label in ((left, "wall seconds"), (right, "MB the stage adds at its peak")):
+        # the three ways of evaluating a policy dashed, the stages solid
+        style = "s" if len(have) == 1 else ("o--" if number >= len(STAGES) else "o-")
+        options = {"label": name, "color": colours[2 * number % 20 + number * 2 // 20]}
+        left.plot(states[have], [max(rows[i]["cpu_s"], 1e-3) for i in have], style, **options)
+        right.plot(states[have], [max(rows[i]["peak_mb"], 0.1) for i in have], style, **options)
+    for axis, label in ((left, "CPU seconds"), (right, "MB the stage adds at its peak")):
         reference = states / states[0]
         first = axis.get_lines()[0].get_ydata()[0]
         axis.plot(states, first * reference, "k:", label="linear")
@@ -272,7 +275,7 @@ def run(quick: bool) -> dict:
 
 
 def table(result: dict) -> str:
-    lines = [f"wall seconds / MB added at the peak / peak resident MB per stage, T = "
+    lines = [f"CPU seconds / MB added at the peak / peak resident MB per stage, T = "
              f"{result['config']['T']}"]
     header = f"{'stage':<16}" + "".join(f"{r['n_states']:>24,}" for r in result["sizes"])
     lines.append(header)
@@ -280,7 +283,7 @@ def table(result: dict) -> str:
     def cell(row):
         if row is None:
             return f"{'-':>24}"
-        return f"{row['wall_s']:>9.2f} {row['peak_mb']:>7.0f} {row['rss_mb']:>6.0f}"
+        return f"{row['cpu_s']:>9.2f} {row['peak_mb']:>7.0f} {row['rss_mb']:>6.0f}"
 
     for stage in STAGES:
         lines.append(f"{stage:<16}" + "".join(cell(r["stages"].get(stage))
@@ -291,6 +294,6 @@ def table(result: dict) -> str:
     iterative = [r["solvers"]["iterative"] for r in result["sizes"]]
     lines.append(f"iterative evaluation: {[r['iterations'] for r in iterative]} iterations; "
                  f"largest difference from spsolve {max(r['max_diff'] for r in iterative):.1e}")
-    lines.append("time growth / growth of S, to the largest size (1 = linear): " + ", ".join(
+    lines.append("CPU time growth / growth of S, to the largest size (1 = linear): " + ", ".join(
         f"{stage} {ratio:.2f}" for stage, ratio in result["linear_ratio"].items()))
     return "\n".join(lines)
