@@ -15,6 +15,7 @@
     epsilon_start: 1.0
     epsilon_end: 0.05
     epsilon_half_life: 1000.0
+    stale_after: 5.0
     # recorder
     topics: ["map", "mentor/state", "mentor/pose", "observer/experience", "observer/pose", "learner/policy", "learner/dynamics", "learner/diagnostics", "mentor/diagnostics", "observer/diagnostics"]
     bag: ""
@@ -48,3 +49,4 @@
     rate: 500.0
     wait_for_learner: true
     resend_after: 5.0
+    exit_at_t_max: false

@@ -141,6 +141,12 @@ SETTINGS: tuple[Setting, ...] = (
     _s("resend_after", 5.0, "sync mode: seconds without the learner's next estimate after a "
        "phase, then the phase's last message is sent again (it may have been lost); 0 = never",
        SIMULATORS, low=0.0, high=3600.0),
+    _s("stale_after", 5.0, "a stream silent this many seconds while more is due is reported "
+       "stopped (ERROR on /diagnostics): the learner's mentor/state and observer/experience, a "
+       "sync-mode simulator's learner/policy", RUN_NODES, low=0.1, high=86400.0, shared=True),
+    _s("exit_at_t_max", False, "exit (0) at t_max: in sync mode once the learner has answered "
+       "the last phase, in free mode once the last step is acknowledged (the learner took it); "
+       "a launched run ends when the simulators do", SIMULATORS),
     # -- the learner ------------------------------------------------------------------------------
     _s("model", "unfactored", "unfactored: tau over full states; factored: tau over locations "
        "with the flags' deterministic CPT", ("em_learner",), choices=MODELS),

@@ -172,12 +172,13 @@ def encode_pose(cell: tuple[int, int], n_rows: int, stamp=None) -> PoseStamped:
 
 
 def encode_diagnostics(name: str, message: str, values: dict, level=DiagnosticStatus.OK,
-                       stamp=None) -> DiagnosticArray:
+                       stamp=None, hardware_id: str = "") -> DiagnosticArray:
     """One status with ``values`` as key/value pairs (floats written exactly)."""
     msg = DiagnosticArray()
     if stamp is not None:
         msg.header.stamp = stamp
-    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id="")
+    status = DiagnosticStatus(level=level, name=name, message=message,
+                              hardware_id=hardware_id)
     status.values = [KeyValue(key=key, value=format_value(v)) for key, v in values.items()]
     msg.status = [status]
     return msg

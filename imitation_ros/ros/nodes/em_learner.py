@@ -44,6 +44,7 @@ from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.session import LearnerSession
 from imitation_ros.ros import contract
+from imitation_ros.ros.diagnostics import NodeHealth, Stream
 from imitation_ros.ros.nodes.simulator import WAIT_PERIOD, LogThrottle
 from imitation_ros.ros.runtime import declare, guarded, run_node, world_mdp
 
@@ -168,6 +169,7 @@ class EMLearner(Node):
                                                   contract.encode_experience(*TEMPLATE_VALUES),
                                                   contract.decode_experience),
                                         "observer", self.session.experience)}
+        self.health = self._health()
         self.start_timer = self.create_timer(WAIT_PERIOD, self._start)
         self.get_logger().info(f"{mode} mode, {p.model} model, {n_states} states, "
                                f"refit every {p.refit_every} mentor steps")
@@ -190,6 +192,32 @@ class EMLearner(Node):
         return self.create_subscription(stream.topic.msg_type, stream.topic.name,
                                         guarded(self, on_message, self._count_internal_error),
                                         stream_qos(stream.topic), raw=True)
+
+    def _health(self) -> NodeHealth:
+        """The periodic status on /diagnostics: WARN when gaps, rejections or errors grew,
+        ERROR when a stream stopped (its last step, held or rejected messages unchanged)."""
+        learner, session = self.session.learner, self.session
+
+        def stream(who: str) -> Stream:
+            tracker = getattr(learner, f"{who}_stream")
+            return Stream(self.streams[who].topic_name, lambda: (
+                tracker.last_step, len(session.held[who]), self._rejected_by_stream()[who]))
+
+        def counters() -> dict[str, int]:
+            return {"mentor_gaps": learner.mentor_stream.gaps,
+                    "observer_gaps": learner.observer_stream.gaps,
+                    "rejected": sum(learner.rejected.values()),
+                    "internal_error": self.internal_errors,
+                    "checkpoint_errors": self.checkpoint_errors}
+
+        def values() -> dict:
+            return {"fit": learner.fits, "n_mentor": learner.stats.n_mentor,
+                    "n_observer": learner.stats.n_observer}
+
+        return NodeHealth(self, "learner", lambda: f"{learner.fits} fits, "
+                          f"{learner.stats.n_mentor} mentor and {learner.stats.n_observer} "
+                          "observer transitions", values, counters,
+                          [stream("mentor"), stream("observer")], self.params.stale_after)
 
     def _count_internal_error(self) -> None:
         self.internal_errors += 1
@@ -292,7 +320,9 @@ class EMLearner(Node):
                 self.get_logger().warning(message, throttle_duration_sec=REJECTION_LOG_PERIOD)
         level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
         self.diagnostics_pub.publish(contract.encode_diagnostics(
-            self.get_fully_qualified_name(), message, values, level=level, stamp=stamp))
+            self.get_fully_qualified_name(), message, values, level=level, stamp=stamp,
+            hardware_id=self.health.hardware_id))
+        self.health.publish(level, message, values, task="fit")
 
     def on_shutdown(self) -> None:
         """Write the checkpoint, publish the final tau and give subscribers a moment to take it."""

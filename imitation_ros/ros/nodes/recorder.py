@@ -36,6 +36,7 @@ from imitation_ros.bags import (
 from imitation_ros.bags.format import METADATA_RECORD
 from imitation_ros.errors import UserError
 from imitation_ros.ros.contract import TOPICS
+from imitation_ros.ros.diagnostics import NodeHealth
 from imitation_ros.ros.runtime import declare, run_node
 
 #: At most this many queued messages are taken per executor callback (then others get a turn).
@@ -70,6 +71,11 @@ class Recorder(Node):
                           if self.waiting else None)
         self.flusher = (self.create_timer(self.params.chunk_seconds, self.writer.flush)
                         if self.params.chunk_seconds else None)
+        self.health = NodeHealth(
+            self, "recorder", lambda: f"{self.writer.message_count} messages recorded to "
+            f"{self.writer.path}", lambda: {"messages": self.writer.message_count,
+                                            "bytes": self.writer.size},
+            lambda: {"recording_stopped": int(self.writer.closed)})
         self.get_logger().info(f"recording {len(self.params.topics)} topics to {bag}")
 
     def _subscribe(self, name: str, msgtype: str, qos: QoSProfile) -> None:

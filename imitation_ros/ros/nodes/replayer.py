@@ -23,6 +23,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from imitation_ros.bags import BagReader, DefinitionNotFound, message_class
 from imitation_ros.errors import UserError
+from imitation_ros.ros.diagnostics import NodeHealth
 from imitation_ros.ros.qos import qos_from_dict
 from imitation_ros.ros.runtime import declare, run_node
 
@@ -75,8 +76,11 @@ class Replayer(Node):
         self.count, self.finished = 0, False
         self.wait_deadline = time.monotonic() + self.params.wait_timeout
         self.create_timer(TICK, self._tick)
-        self.get_logger().info(f"replaying {sum(reader.topics[t].message_count for t in wanted)} "
-                               f"messages on {len(wanted)} topics at rate {self.params.rate}")
+        total = sum(reader.topics[t].message_count for t in wanted)
+        self.health = NodeHealth(self, "replayer", lambda: f"{self.count} of {total} messages "
+                                 "replayed", lambda: {"messages": self.count, "total": total})
+        self.get_logger().info(f"replaying {total} messages on {len(wanted)} topics at rate "
+                               f"{self.params.rate}")
 
     def _replay_qos(self, topic: str, recorded: list[dict]) -> QoSProfile:
         """The recorded offer if every publisher offered the same (rosbag2's rule), else

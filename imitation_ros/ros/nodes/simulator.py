@@ -23,16 +23,20 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 
 from imitation_ros.ros import contract
+from imitation_ros.ros.diagnostics import NodeHealth, Stream
 from imitation_ros.ros.runtime import declare, guarded, world_mdp
 
 #: How often a waiting simulator checks whether its subscribers have arrived.
 WAIT_PERIOD = 0.02
 #: Rejected policies are logged at most once per this many seconds (the diagnostics count all).
 REJECTION_LOG_PERIOD = 5.0
+#: With exit_at_t_max, how long the last messages may take to be acknowledged before the exit.
+FINAL_ACK_SECONDS = 10.0
 
 
 class LogThrottle:
@@ -79,14 +83,22 @@ class SimulatorNode(Node):
         self.rejection_log = LogThrottle(REJECTION_LOG_PERIOD)
         self.internal_errors = 0
         qos = contract.POLICY.qos
-        self.create_subscription(contract.POLICY.msg_type, contract.POLICY.name,
-                                 guarded(self, self._on_policy_message, self._internal_error),
-                                 QoSProfile(history=HistoryPolicy.KEEP_ALL,
-                                            reliability=qos.reliability,
-                                            durability=qos.durability))
+        self.policy_sub = self.create_subscription(
+            contract.POLICY.msg_type, contract.POLICY.name,
+            guarded(self, self._on_policy_message, self._internal_error),
+            QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=qos.reliability,
+                       durability=qos.durability))
         self.diagnostics = self.create_publisher(self.diagnostics_topic.msg_type,
                                                  self.diagnostics_topic.name,
                                                  self.diagnostics_topic.qos)
+        self.finished = False
+        self.health = NodeHealth(self, "simulator", self._summary, lambda: {"t": self.t},
+                                 lambda: {"rejected": sum(self.rejected.values()),
+                                          "internal_error": self.internal_errors,
+                                          "resent": self.resent},
+                                 [Stream(self.policy_sub.topic_name, lambda: self.policies,
+                                         self._awaiting_policy)] if self.mode == "sync" else [],
+                                 self.params.stale_after)
         if self.mode == "free":
             self.timer = self.create_timer(1.0 / self.params.rate, self._free_tick)
         else:
@@ -103,6 +115,25 @@ class SimulatorNode(Node):
         """A new estimate pi_hat [S, A] arrived (the observer acts around it)."""
 
     # -- pacing --------------------------------------------------------------------------------
+    def _awaiting_policy(self) -> bool:
+        """Sync mode: every released step is taken, the learner's answer is due."""
+        return self.started and self.t >= self.policies * self.params.refit_every
+
+    def _summary(self) -> str:
+        if not self.started:
+            return "waiting to start"
+        return f"step {self.t} of {self.limit:g}, {self.policies} policies received"
+
+    def _end_of_run(self) -> None:
+        """At t_max: idle, or with exit_at_t_max exit once the stream's subscribers have
+        acknowledged every message (the learner's KEEP_ALL reader acknowledges what it took)."""
+        self.timer.cancel()
+        if not self.params.exit_at_t_max:
+            return
+        self.stream.wait_for_all_acked(Duration(seconds=FINAL_ACK_SECONDS))
+        self.get_logger().info(f"t_max = {self.t} reached: exiting")
+        self.finished = True
+
     def _ready(self) -> bool:
         if not self.started and (self.policies or not self.params.wait_for_learner) and \
                 self.stream.get_subscription_count() >= self.params.min_subscribers:
@@ -121,7 +152,7 @@ class SimulatorNode(Node):
         msg = self.step()
         self._publish(msg, self.state)
         if self.t >= self.limit and self.mode == "free":
-            self.timer.cancel()     # done: idle without waking up
+            self._end_of_run()
 
     def _free_tick(self) -> None:
         if self._ready() and self.t < self.limit:
@@ -137,7 +168,7 @@ class SimulatorNode(Node):
         if self.t >= released and self.t > 0 and self.t % self.params.refit_every == 0:
             self._resend_if_unanswered()
         elif self.t >= self.limit:
-            self.timer.cancel()     # the last phase is answered: idle without waking up
+            self._end_of_run()      # the last phase is answered
 
     def _resend_if_unanswered(self) -> None:
         """Sync mode, waiting for the policy that closes a phase: send the phase's last

@@ -19,6 +19,7 @@ from rclpy.node import Node
 
 from imitation_ros.experiments.policy_view import TRAIL_COLOURS, ViewError, policy_view
 from imitation_ros.ros import contract
+from imitation_ros.ros.diagnostics import NodeHealth
 from imitation_ros.ros.runtime import declare, run_node
 
 #: Warnings about bad messages or a picture that cannot be made, at most once per this many s.
@@ -43,6 +44,10 @@ class Visualizer(Node):
             self.create_subscription(topic.msg_type, topic.name, self._decoding(topic, callback),
                                      topic.qos)
         self.create_timer(1.0 / self.params.marker_rate, self._publish)
+        self.health = NodeHealth(
+            self, "visualizer", lambda: "showing the policy" if self.pi_hat is not None and
+            self.walls is not None else "waiting for the map and a policy", dict,
+            lambda: {f"rejected {topic}": n for topic, n in self.rejected.items()})
         flags = "the mentor's" if self.params.flag_mask < 0 else str(self.params.flag_mask)
         self.get_logger().info(f"{contract.POLICY_MARKERS.name}: the policy at flag set {flags}, "
                                f"trails of {self.params.trail_length} poses")

@@ -1,0 +1,112 @@
+"""/diagnostics by the ROS convention, over DDS: every node sends one status a second named
+``<its full name>: <task>`` with the host as hardware_id; WARN when gaps or rejections grew since
+the status before, ERROR when a stream it expects has stopped; the learner's fits go there too."""
+
+import socket
+import statistics
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+from std_msgs.msg import Int64MultiArray
+
+from imitation_ros.ros import contract, diagnostics
+from imitation_ros.ros.monitor import spin_until
+from support.ros_support import node_command
+
+pytestmark = pytest.mark.ros
+OK, WARN, ERROR = (int.from_bytes(level, "little") for level in
+                   (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR))
+
+
+class Statuses:
+    """Every status on /diagnostics, with its header stamp (seconds)."""
+
+    def __init__(self, node: Node):
+        self.seen: list[tuple[float, dict, str]] = []
+        node.create_subscription(DiagnosticArray, diagnostics.TOPIC, self._on_message, 100)
+
+    def _on_message(self, msg) -> None:
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        for status, raw in zip(contract.decode_diagnostics(msg), msg.status):
+            self.seen.append((stamp, status, raw.hardware_id))
+
+    def named(self, name: str) -> list[dict]:
+        return [status for _, status, _ in self.seen if status["name"] == name]
+
+    def wait_for(self, executor, name: str, alive, level=None, text="", timeout=30.0) -> dict:
+        def found():
+            return next((s for s in self.named(name) if (level is None or s["level"] == level)
+                         and text in s["message"]), None)
+        assert spin_until(executor, lambda: found() is not None, timeout, alive), \
+            f"no status {name!r} (level {level}, {text!r}); seen: {self.named(name)[-3:]}"
+        return found()
+
+
+@pytest.fixture
+def ros(ros_context):
+    context, executor = ros_context
+    node = Node("diagnostics_test", namespace="/d", context=context)
+    executor.add_node(node)
+    return node, executor, Statuses(node)
+
+
+def test_learner_statuses_warn_on_gaps_and_rejections_and_error_when_a_stream_stops(ros, nodes):
+    node, executor, statuses = ros
+    nodes.start("em_learner", node_command(
+        "em_learner", "-r", "__ns:=/d", "-p", "mode:=free", "-p", "refit_every:=5",
+        "-p", "min_subscribers:=0", "-p", "stale_after:=2.0"))
+    learner, fit = "/d/em_learner: learner", "/d/em_learner: fit"
+    statuses.wait_for(executor, learner, nodes.alive, OK)
+    mentor = node.create_publisher(contract.MENTOR_STATE.msg_type, contract.MENTOR_STATE.name,
+                                   contract.MENTOR_STATE.qos)
+    assert spin_until(executor, lambda: mentor.get_subscription_count() >= 1, 20, nodes.alive)
+    for step in range(6):
+        mentor.publish(contract.encode_mentor_state(step, step == 0, step))
+    first_fit = statuses.wait_for(executor, fit, nodes.alive)
+    assert (first_fit["fit"], first_fit["T"]) == (1, 5)
+    mentor.publish(contract.encode_mentor_state(9, False, 9))       # steps 6..8 lost: a gap
+    gap = statuses.wait_for(executor, learner, nodes.alive, WARN, "mentor_gaps +1")
+    assert gap["mentor_gaps"] == 1
+    mentor.publish(Int64MultiArray(data=[1, 2]))                    # not the contract's layout
+    rejected = statuses.wait_for(executor, learner, nodes.alive, WARN, "rejected +1")
+    assert rejected["rejected"] == 1
+    # nothing more: the mentor's stream has stopped
+    stopped = statuses.wait_for(executor, learner, nodes.alive, ERROR, "/d/mentor/state stopped")
+    assert stopped["stopped"] == "/d/mentor/state"
+    # the observer's stream never started: it is not reported stopped
+    assert "observer" not in stopped["message"]
+    assert nodes.stop("em_learner") == 0, nodes.describe()
+
+    ours = [(stamp, hardware) for stamp, status, hardware in statuses.seen
+            if status["name"] in (learner, fit)]
+    assert {hardware for _, hardware in ours} == {socket.gethostname()}
+    periodic = [stamp for stamp, status, _ in statuses.seen if status["name"] == learner]
+    assert len(periodic) >= 4
+    # once a second (the median step: a loaded machine may delay one status)
+    assert 0.5 <= statistics.median(np.diff(periodic)) <= 2.0
+
+
+def test_every_node_reports_and_a_sync_simulator_errors_when_the_policy_stops(ros, nodes,
+                                                                            tmp_path):
+    node, executor, statuses = ros
+    common = ["-r", "__ns:=/d", "-p", "min_subscribers:=0", "-p", "stale_after:=2.0"]
+    nodes.start("recorder", node_command("recorder", "-r", "__ns:=/d",
+                                         "-p", f"bag:={tmp_path / 'bag'}"))
+    nodes.start("visualizer", node_command("visualizer", "-r", "__ns:=/d"))
+    for simulator in ("mentor_sim", "observer_agent"):
+        nodes.start(simulator, node_command(simulator, *common, "-p", "t_max:=400"))
+    for name, task in (("recorder", "recorder"), ("visualizer", "visualizer"),
+                       ("mentor_sim", "simulator"), ("observer_agent", "simulator")):
+        statuses.wait_for(executor, f"/d/{name}: {task}", nodes.alive, OK)
+    # one estimate releases the first phase; no second one comes
+    policy = node.create_publisher(contract.POLICY.msg_type, contract.POLICY.name,
+                                   contract.POLICY.qos)
+    policy.publish(contract.encode_policy(np.full((264, 4), 0.25)))
+    for name in ("mentor_sim", "observer_agent"):
+        status = statuses.wait_for(executor, f"/d/{name}: simulator", nodes.alive, ERROR,
+                                   "/d/learner/policy stopped")
+        assert status["t"] == 200
+    assert set(nodes.stop_all().values()) == {0}, nodes.describe()
+    assert {hardware for _, _, hardware in statuses.seen} == {socket.gethostname()}
