@@ -101,8 +101,11 @@ def _share_directory(package: str) -> Path:
     try:
         return Path(get_package_share_directory(package))
     except (PackageNotFoundError, ValueError) as exc:
-        raise DefinitionNotFound(f"package {package!r} is not installed "
-                                 f"(AMENT_PREFIX_PATH={os.environ['AMENT_PREFIX_PATH']})") from exc
+        raise DefinitionNotFound(
+            f"package {package!r} is not installed (AMENT_PREFIX_PATH="
+            f"{os.environ['AMENT_PREFIX_PATH']}): source the ROS underlay that has it, or put "
+            f"this venv on AMENT_PREFIX_PATH (export AMENT_PREFIX_PATH=\"$AMENT_PREFIX_PATH:"
+            f"{sys.prefix}\")") from exc
 
 
 def _interface_file(name: str, suffix: str) -> Path:

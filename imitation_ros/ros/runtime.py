@@ -4,8 +4,9 @@
 Nodes shut down cleanly on SIGINT and SIGTERM: the signal only sets a flag, the spin loop sees it
 within 0.1 s, the node's ``on_shutdown`` runs (the learner publishes its final estimate) and the
 process exits 0 without a traceback; more of these signals after the first change nothing. A
-setting the user got wrong, and a command line rcl refuses (a broken params file, say), exit 2
-with a one-line message; anything else is a real failure (traceback, exit 1).
+setting the user got wrong, a command line rcl refuses (a broken params file, say) and a message
+package the ament index does not have exit 2 with a one-line message; anything else is a real
+failure (traceback, exit 1).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from imitation_ros import settings
+from imitation_ros.bags import DefinitionNotFound
 from imitation_ros.domain.gridmap import flagworld, load_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
@@ -158,7 +160,9 @@ def run_node(node_class, args=None) -> int:
             signal.signal(sig, signal.SIG_IGN)
         node.on_shutdown()
         return 0
-    except UserError as exc:
+    except (UserError, DefinitionNotFound) as exc:
+        # (DefinitionNotFound: a message package missing from AMENT_PREFIX_PATH, which
+        # `source install/setup.bash` sets without the venv)
         name = node.get_name() if node is not None else node_class.__name__
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2

@@ -4,9 +4,11 @@ ros2run resolves them (ament index -> <prefix>/lib/imitation_ros/<exe>) and run 
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
+from rclpy.serialization import serialize_message
 
 from imitation_ros.ros.monitor import spin_until
 from support import REPO
@@ -69,3 +71,58 @@ def test_ros2run_executables_talk_over_dds(install, nodes, monitor):
         nodes.describe()
     assert node.fits[-1]["n_mentor"] == 400 and node.fits[-1]["n_observer"] == 400
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
+
+
+def sourced_env(install: Path, *extra: str) -> dict:
+    """The environment `source install/setup.bash` gives without a ROS underlay: the install
+    (and ``extra``) on AMENT_PREFIX_PATH, the venv not."""
+    site = next((install / "imitation_ros/lib").glob("python*/site-packages"))
+    return {"AMENT_PREFIX_PATH": os.pathsep.join([str(install / "imitation_ros"), *extra]),
+            "PYTHONPATH": os.pathsep.join(filter(None, [str(site),
+                                                        os.environ.get("PYTHONPATH")]))}
+
+
+def test_a_message_package_missing_from_the_ament_index_is_one_line(install, nodes, tmp_path):
+    """The recorder and the replayer need the message definitions from the ament index: without
+    the venv on AMENT_PREFIX_PATH they say so in one line (exit 2, no traceback, no bag left);
+    with it (the recipe of docs/ros.md) the recorder records."""
+    bag = tmp_path / "bag"
+    recorder = nodes.start("recorder", [str(ros2run_path(install, "recorder")), "--ros-args",
+                                        "-p", f"bag:={bag}"], env=sourced_env(install))
+    source = write_bag(tmp_path / "source")
+    replayer = nodes.start("replayer", [str(ros2run_path(install, "replayer")), "--ros-args",
+                                        "-p", f"bag:={source}"], env=sourced_env(install))
+    for name, proc in (("recorder", recorder), ("replayer", replayer)):
+        assert proc.wait(60) == 2, nodes.describe()
+        error = nodes.stderr(name).strip()
+        assert len(error.splitlines()) == 1 and "Traceback" not in error, error
+        assert "is not installed" in error and "source the ROS underlay" in error
+        venv = os.path.realpath(sys.prefix)      # (the executables name the venv resolved)
+        assert f'AMENT_PREFIX_PATH="$AMENT_PREFIX_PATH:{venv}"' in error, error
+    assert not bag.exists()
+    del nodes.procs["recorder"], nodes.procs["replayer"]
+    nodes.start("recorder", [str(ros2run_path(install, "recorder")), "--ros-args", "-p",
+                             f"bag:={bag}"], env=sourced_env(install, sys.prefix))
+    assert spin_wait(lambda: (bag / "bag_0.mcap").is_file(), nodes.alive), nodes.describe()
+    assert nodes.stop("recorder") == 0, nodes.describe()
+    assert (bag / "metadata.yaml").is_file()
+
+
+def write_bag(path: Path) -> Path:
+    from std_msgs.msg import String
+
+    from imitation_ros.bags import BagWriter
+    from imitation_ros.ros.contract import STREAM_QOS
+    with BagWriter(path) as writer:
+        writer.add_topic("/chatter", "std_msgs/msg/String", [STREAM_QOS])
+        writer.write("/chatter", serialize_message(String(data="hello")), log_time=1)
+    return path
+
+
+def spin_wait(done, alive, timeout: float = 60.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while not done():
+        if time.monotonic() > deadline or not alive():
+            return False
+        time.sleep(0.1)
+    return True

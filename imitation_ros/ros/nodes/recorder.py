@@ -51,6 +51,9 @@ class Recorder(Node):
         super().__init__("recorder")
         self.params = declare(self, "recorder")
         bag = self.params.bag or datetime.now().strftime("bags/rosbag2_%Y_%m_%d-%H_%M_%S")
+        for name in self.params.topics:     # a definition not found: no bag left behind
+            if name in TOPICS:
+                message_definition(type_name_of(TOPICS[name].msg_type))
         try:
             self.writer = BagWriter(bag, chunk_size=self.params.chunk_size,
                                     compression=self.params.compression,
