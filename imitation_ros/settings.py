@@ -221,6 +221,9 @@ SETTINGS: tuple[Setting, ...] = (
        "up (exit 2)", ("replayer",), low=0.0, high=86400.0),
     _s("depth", 1000, "publisher depth where the recording does not say (DDS does not announce "
        "history depth)", ("replayer",), low=1, high=1_000_000),
+    _s("clock", 0.0, "publish /clock (rosgraph_msgs/Clock) this many times a second with the "
+       "bag's time at the replayed position, as `ros2 bag play --clock` does, for nodes run with "
+       "use_sim_time; 0 = no /clock", ("replayer",), low=0.0, high=10000.0),
     _s("max_chunk_bytes", 256 * 2 ** 20, "the most decompressed chunk data read from the bag "
        "at once; a bag with larger chunks is refused (as the commands do unless "
        "IMITATION_ROS_MAX_CHUNK_BYTES says otherwise)", ("replayer",), low=1),

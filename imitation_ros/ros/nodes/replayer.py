@@ -6,6 +6,13 @@ the subscribers acknowledge: a reliable publisher never has more unacknowledged 
 depth, so none is dropped from its history before every matched subscriber has it. Either way
 ``min_subscribers`` makes it wait, before the first message, until that many subscribers match
 every replayed topic. The node exits when the bag is done.
+
+``clock`` > 0 makes it a time source, as ``ros2 bag play --clock``: /clock carries the bag's time
+at the replayed position, ``clock`` times per second of bag time: the first message's log time
+before it, then before each message whose log time is a period past the last /clock sent (and,
+at ``rate`` > 0, between messages as the recorded timing runs). Nodes run with ``use_sim_time``
+then stamp and time what they do in the recording's time; ``min_subscribers`` waits for /clock's
+subscribers too.
 """
 
 from __future__ import annotations
@@ -20,6 +27,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock
 
 from imitation_ros.bags import BagReader, DefinitionNotFound, message_class
 from imitation_ros.errors import UserError
@@ -32,6 +41,8 @@ TOPICS_DESCRIPTION = "topics to replay (fully qualified, as in the bag); empty =
 TICK = 0.002
 #: The longest a tick keeps publishing before returning to the spin loop.
 SLICE = 0.05
+#: What time sources offer on /clock (rclcpp's ClockQoS; rclpy's time source subscribes so).
+CLOCK_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 class Replayer(Node):
@@ -74,6 +85,10 @@ class Replayer(Node):
         self.first_log_time = self.pending.log_time if self.pending else 0
         self.started_at: float | None = None
         self.count, self.finished = 0, False
+        self.clock = (self.create_publisher(Clock, "/clock", CLOCK_QOS)
+                      if self.params.clock > 0 else None)
+        #: the bag time /clock last carried (ns), and its period in bag time
+        self.clock_time, self.clock_period = None, int(1e9 / max(self.params.clock, 1e-9))
         self.wait_deadline = time.monotonic() + self.params.wait_timeout
         self.create_timer(TICK, self._tick)
         total = sum(reader.topics[t].message_count for t in wanted)
@@ -101,6 +116,11 @@ class Replayer(Node):
             if not self._subscribers_ready():
                 return
             self.started_at = time.monotonic()
+            self._publish_clock(self.first_log_time)
+        elif self.params.rate > 0 and self.pending is not None:
+            # the recorded timing: the bag's time runs on between messages
+            self._publish_clock(min(self.pending.log_time, self.first_log_time + int(
+                (time.monotonic() - self.started_at) * self.params.rate * 1e9)))
         slice_end = time.monotonic() + SLICE
         while self.pending is not None:
             now = time.monotonic()
@@ -112,12 +132,20 @@ class Replayer(Node):
             self.pending = next(self.messages, None)
         self._finish()
 
+    def _publish_clock(self, bag_time: int) -> None:
+        """/clock at ``bag_time`` (ns), if it is a clock period past the last one sent."""
+        if self.clock is not None and (self.clock_time is None or
+                                       bag_time >= self.clock_time + self.clock_period):
+            self.clock_time = bag_time
+            self.clock.publish(Clock(clock=Time(nanoseconds=bag_time).to_msg()))
+
     def _due(self, message) -> float:
         return self.started_at + (message.log_time - self.first_log_time) / (
             1e9 * self.params.rate)
 
     def _publish(self, message) -> None:
         publisher, qos = self.outputs[message.topic]
+        self._publish_clock(message.log_time)
         publisher.publish(message.data)
         self.count += 1
         if qos.reliability != ReliabilityPolicy.RELIABLE or self.params.rate > 0:
@@ -135,11 +163,14 @@ class Replayer(Node):
 
     def _subscribers_ready(self) -> bool:
         needed = self.params.min_subscribers
-        if all(p.get_subscription_count() >= needed for p, _ in self.outputs.values()):
+        # (with a clock, its subscribers too: a sim-time node must have the bag's time first)
+        waited = {name: p for name, (p, _) in self.outputs.items()}
+        if self.clock is not None:
+            waited[self.clock.topic_name] = self.clock
+        if all(p.get_subscription_count() >= needed for p in waited.values()):
             return True
         if time.monotonic() > self.wait_deadline:
-            missing = [name for name, (p, _) in self.outputs.items()
-                       if p.get_subscription_count() < needed]
+            missing = [name for name, p in waited.items() if p.get_subscription_count() < needed]
             raise UserError(f"no {needed} subscriber(s) on {', '.join(missing)} within "
                             f"{self.params.wait_timeout} s")
         return False
