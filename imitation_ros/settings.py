@@ -180,7 +180,8 @@ SETTINGS: tuple[Setting, ...] = (
     # -- the recorder -----------------------------------------------------------------------------
     _s("topics", TOPIC_NAMES, "topics to record; relative names resolve in the node's "
        "namespace (default: every topic of the contract)", ("recorder",)),
-    _s("bag", "", "bag directory to create; empty = bags/rosbag2_DATE-TIME", ("recorder",)),
+    _s("bag", "", "bag directory to create (a relative one is made absolute); empty = "
+       "bags/rosbag2_DATE-TIME", ("recorder",)),
     # (at most half the readers' chunk limit, bags.format.MAX_CHUNK_BYTES: a chunk exceeds
     # its size by up to one message)
     _s("chunk_size", 768 * 1024, "MCAP chunk size in bytes (uncompressed)", ("recorder",),

@@ -1,7 +1,8 @@
 """`imitation-ros launch`: run the ROS 2 system of one run (recorder, em_learner, mentor_sim,
 observer_agent) over DDS, stop it at t_max and summarise it (see
 :mod:`imitation_ros.ros.launcher`). Its flags are the launch file's arguments
-(:data:`imitation_ros.ros.system.LAUNCH_ARGUMENTS`)."""
+(:data:`imitation_ros.ros.system.LAUNCH_ARGUMENTS` and ``RUN_ARGUMENTS``), but --no-bag and
+--timeout, which only it has."""
 
 from __future__ import annotations
 
@@ -16,11 +17,11 @@ FLAG_OVERRIDES = {"map_file": {"type": Path, "default": None,
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from imitation_ros.ros.system import LAUNCH_ARGUMENTS
+    from imitation_ros.ros.system import LAUNCH_ARGUMENTS, RUN_ARGUMENTS
     for name in LAUNCH_ARGUMENTS:
         settings.add_flag(parser, name, "mentor_sim", **FLAG_OVERRIDES.get(name, {}))
-    parser.add_argument("--bag", type=Path,
-                        help="bag directory to create (default bags/<run name>)")
+    parser.add_argument("--bag", type=Path, help=RUN_ARGUMENTS["bag"])
+    parser.add_argument("--namespace", default="", help=RUN_ARGUMENTS["namespace"])
     parser.add_argument("--no-bag", action="store_true", help="run without the recorder")
     parser.add_argument("--timeout", type=float,
                         help="give up after this many seconds (default: generous for the run)")

@@ -38,6 +38,7 @@ from pathlib import Path
 import yaml
 from tqdm import tqdm
 
+from imitation_ros import settings
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.domain.mdp import FlagWorldMDP
@@ -79,8 +80,10 @@ def launch(args) -> int:
     map_file = str(args.map_file.resolve()) if args.map_file else ""
     run_config = RunConfig(config, model=args.model, mode=args.mode, rate=args.rate,
                            map_file=map_file)
+    ns = system.namespace(args.namespace)
     name = f"{args.mode}_{args.model}_seed{args.seed}_{datetime.now():%Y%m%d-%H%M%S}"
-    bag = None if args.no_bag else (args.bag or Path("bags") / name)
+    # absolute: the recorder's working directory is not asked
+    bag = None if args.no_bag else (args.bag.absolute() if args.bag else system.default_bag(name))
     if bag is not None and bag.exists():
         raise UserError(f"the bag directory {bag} exists already")
     timeout = args.timeout or (120.0 + (config.t_max / args.rate * 2 if args.mode == "free"
@@ -89,10 +92,11 @@ def launch(args) -> int:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
     with StopSignals() as signals, tempfile.TemporaryDirectory(prefix="imitation-launch-") as tmp:
-        params = node_parameters(run_config, bag)
+        params = node_parameters(run_config, bag, ns)
         params_path = Path(tmp) / "params.yaml"
         params_path.write_text(yaml.safe_dump(params, sort_keys=False))
-        outcome = run_nodes(run_config, mdp, params_path, bag, Path(tmp), timeout, env, signals)
+        outcome = run_nodes(run_config, mdp, params_path, bag, Path(tmp), timeout, env, signals,
+                            ns)
         # (the recorder makes the bag directory: a run stopped before it started has none)
         bag = bag if bag is not None and bag.is_dir() else None
         if bag is not None:
@@ -135,7 +139,7 @@ def _protocol_config(args) -> ProtocolConfig:
                           slip=args.slip, **kwargs)
 
 
-def node_parameters(run_config: RunConfig, bag: Path | None) -> dict:
+def node_parameters(run_config: RunConfig, bag: Path | None, ns: str = "") -> dict:
     """The parameter file of the run: shared settings for all nodes, then per-node ones
     (:func:`imitation_ros.ros.system.node_parameters`; this process runs a monitor)."""
     recording = bag is not None
@@ -146,19 +150,19 @@ def node_parameters(run_config: RunConfig, bag: Path | None) -> dict:
         params = system.node_parameters(node, recorder=recording, monitor=True)
         if node == "recorder":
             params.update(bag=str(bag), run_config=run_config.to_json())
-        blocks[f"/{node}"] = {"ros__parameters": params}
+        blocks[system.full_name(node, ns)] = {"ros__parameters": params}
     return blocks
 
 
-def status_check(t_max: int):
+def status_check(t_max: int, learner: str = LEARNER):
     """The launcher's :data:`~imitation_ros.ros.monitor.Acceptance`: a status is kept if it is
     the learner's, has every number the summary reads, T at most t_max, and comes after the last
     one kept ((T, fit) grows: a replay or a stale status is left out, and a forged fit number
     cannot hold back the learner's next statuses)."""
 
     def accept(status: dict, last: dict | None) -> str | None:
-        if status["name"] != LEARNER:
-            return f"not from {LEARNER}"
+        if status["name"] != learner:
+            return f"not from {learner}"
         for key in STATUS_NUMBERS:
             if not isinstance(status.get(key), (int, float)):
                 return f"{key} missing or not a number"
@@ -172,8 +176,13 @@ def status_check(t_max: int):
 
 
 def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: Path | None,
-              logs: Path, timeout: float, env: dict, signals: StopSignals) -> Outcome:
-    """Run the nodes to T = t_max, or until one of ``signals`` arrives, then stop them."""
+              logs: Path, timeout: float, env: dict, signals: StopSignals,
+              ns: str = "") -> Outcome:
+    """Run the nodes (in namespace ``ns``) to T = t_max, or until one of ``signals`` arrives,
+    then stop them. At t_max the simulators exit by themselves
+    (:data:`~imitation_ros.ros.system.LAUNCHED`); once the learner's last status is in and
+    :data:`~imitation_ros.ros.system.END_OF_RUN` has exited, the rest is stopped in order, as the
+    launch file's exit handlers do."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -184,7 +193,8 @@ def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: 
     context = rclpy.Context()
     # (rclpy's own handlers would take SIGINT from StopSignals)
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)
-    monitor = RunMonitor(context=context, accept=status_check(t_max),
+    monitor = RunMonitor(namespace=ns, context=context,
+                         accept=status_check(t_max, system.full_name("em_learner", ns)),
                          policy_shape=(mdp.n_states, mdp.n_actions))
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(monitor)
@@ -195,21 +205,27 @@ def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: 
             if (name == "recorder" and bag is None) or signals.received is not None:
                 continue
             with open(logs / f"{name}.log", "w") as log:
-                procs[name] = subprocess.Popen(system.node_command(name, "--params-file",
+                remap = ("-r", f"__ns:={ns}") if ns else ()
+                procs[name] = subprocess.Popen(system.node_command(name, *remap, "--params-file",
                                                                    str(params_path)), env=env,
                                                stdin=subprocess.DEVNULL, stdout=log, stderr=log)
 
         def running() -> bool:
-            return signals.received is None and all(p.poll() is None for p in procs.values())
+            # (a simulator exits 0 at t_max)
+            return signals.received is None and all(
+                p.poll() is None or (name in settings.SIMULATORS and p.poll() == 0)
+                for name, p in procs.items())
 
         with tqdm(total=t_max, desc=f"{run_config.mode} run", unit="step") as bar:
             def progressed() -> bool:
                 if monitor.fits and "first" not in clock:
                     clock["first"] = time.perf_counter()
                 bar.update(max(monitor.last_T, 0) - bar.n)
-                return monitor.last_T >= t_max
+                if monitor.last_T >= t_max:
+                    clock.setdefault("finished", time.perf_counter())
+                return monitor.last_T >= t_max and procs[system.END_OF_RUN].poll() is not None
             finished = spin_until(executor, progressed, timeout, running)
-        clock["finished"] = time.perf_counter()
+        clock.setdefault("finished", time.perf_counter())
         codes = _stop(procs)
         if not finished and signals.received is None:
             failed = [n for n, code in codes.items() if code != 0]

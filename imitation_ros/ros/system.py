@@ -8,10 +8,14 @@ No rclpy here: the launch file imports this module inside ``ros2 launch``.
 
 from __future__ import annotations
 
+import re
 import sys
+from datetime import datetime
+from pathlib import Path
 
 from imitation_ros import settings
 from imitation_ros.config import RUN_FIXED
+from imitation_ros.errors import UserError
 
 #: Start order; stopped in the reverse order (the recorder last, so the bag gets everything).
 NODES = settings.SYSTEM_NODES
@@ -19,6 +23,19 @@ NODES = settings.SYSTEM_NODES
 STOP_GROUPS = (settings.SIMULATORS, ("em_learner",), ("recorder",))
 #: The settings a run is launched with (``imitation-ros launch`` flags, launch-file arguments).
 LAUNCH_ARGUMENTS = ("mode", "model", "seed", "t_max", "refit_every", "rate", "slip", "map_file")
+#: The launch arguments that are no node's setting: name -> description (the flag's help).
+RUN_ARGUMENTS = {
+    "bag": "bag directory the recorder creates (made absolute: the nodes' working directory "
+           "does not matter); default bags/<run name> in the current directory",
+    "namespace": "ROS namespace of every node and topic of the run (e.g. run1); default none",
+}
+#: How a run ends: the simulators exit at t_max (in sync mode once the learner has answered the
+#: last phase), the exit of END_OF_RUN stops the learner (it publishes its final estimate), the
+#: learner's exit the rest (the recorder last), as STOP_GROUPS orders them.
+END_OF_RUN = "mentor_sim"
+#: What every launched run sets on top of RUN_FIXED (a node started by hand idles at t_max).
+LAUNCHED = {"exit_at_t_max": True}
+_NAMESPACE = re.compile(r"^/?([A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*)?$")
 
 
 def listeners(node: str, recorder: bool, monitor: bool) -> int:
@@ -33,7 +50,8 @@ def listeners(node: str, recorder: bool, monitor: bool) -> int:
 def node_parameters(node: str, recorder: bool, monitor: bool) -> dict:
     """The parameters a launched ``node`` gets on top of the shared ones."""
     declared = {s.name for s in settings.for_node(node)}
-    params = {name: value for name, value in RUN_FIXED.items() if name in declared}
+    params = {name: value for name, value in {**RUN_FIXED, **LAUNCHED}.items()
+              if name in declared}
     if "min_subscribers" in declared:
         params["min_subscribers"] = listeners(node, recorder, monitor)
     return params
@@ -49,3 +67,29 @@ def node_command(executable: str, *ros_args: str) -> list[str]:
     """The command running one of our nodes with this Python, with ``--ros-args ros_args``."""
     return [sys.executable, "-m", f"imitation_ros.ros.nodes.{executable}", "--ros-args",
             *ros_args]
+
+
+def namespace(text: str) -> str:
+    """A run's namespace in the fully qualified form (``/run1``; ``""`` for none), or a
+    UserError."""
+    if not _NAMESPACE.match(text):
+        raise UserError(f"namespace {text!r}: expected names of letters, digits and _ joined by /"
+                        " (e.g. run1 or robots/run1)")
+    return "/" + text.strip("/") if text.strip("/") else ""
+
+
+def full_name(node: str, ns: str = "") -> str:
+    """The fully qualified name of a run's ``node`` in namespace ``ns`` (as :func:`namespace`
+    gives it)."""
+    return f"{ns}/{node}"
+
+
+def default_bag(name: str) -> Path:
+    """Where a run's bag goes when none is given: ``bags/<name>`` under the current directory,
+    absolute."""
+    return Path("bags").absolute() / name
+
+
+def timestamped_bag() -> Path:
+    """The recorder's and the launch file's default bag: bags/rosbag2_<date>-<time>, absolute."""
+    return default_bag(f"rosbag2_{datetime.now():%Y_%m_%d-%H_%M_%S}")

@@ -1,15 +1,22 @@
-"""`imitation-ros launch` end to end: the nodes and the recorder over DDS, a bag with the run's
-settings, the learning curve and the summary; bad arguments exit 2 with one line."""
+"""`imitation-ros launch` end to end: the nodes and the recorder over DDS (in a namespace), a bag
+with the run's settings, the learning curve and the summary; bad arguments exit 2 with one line;
+the launch file's way of stopping at t_max, over DDS."""
 
 import subprocess
 import sys
 
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.serialization import deserialize_message
 
-from imitation_ros.config import RunConfig
+from imitation_ros.bags import BagReader
+from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.ros import contract, system
 from imitation_ros.ros.launcher import RUN_FILE
+from imitation_ros.settings import SIMULATORS
+from support.ros_support import node_command
 
 pytestmark = pytest.mark.ros
 CLI = [sys.executable, "-m", "imitation_ros.cli.main", "launch"]
@@ -18,8 +25,8 @@ CLI = [sys.executable, "-m", "imitation_ros.cli.main", "launch"]
 def test_launch_sync_leaves_bag_config_and_figure(tmp_path):
     bag = tmp_path / "bags" / "run1"
     proc = subprocess.run([*CLI, "--t-max", "400", "--model", "factored", "--seed", "2",
-                           "--bag", str(bag)], capture_output=True, text=True, timeout=240,
-                          cwd=tmp_path)
+                           "--bag", str(bag), "--namespace", "run1"], capture_output=True,
+                          text=True, timeout=240, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "Traceback" not in proc.stderr
     assert "ignored by the monitor" not in proc.stdout      # the learner's statuses all pass
@@ -30,8 +37,9 @@ def test_launch_sync_leaves_bag_config_and_figure(tmp_path):
     metadata = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     counts = {t["topic_metadata"]["name"]: t["message_count"]
               for t in metadata["topics_with_message_count"]}
-    assert counts["/mentor/state"] == 401 and counts["/observer/experience"] == 401
-    assert counts["/learner/dynamics"] >= 1
+    # every node and topic in the namespace
+    assert counts["/run1/mentor/state"] == 401 and counts["/run1/observer/experience"] == 401
+    assert counts["/run1/learner/dynamics"] >= 1
     # the summary's final numbers are the batch protocol's (same seed, same model)
     final = ImitationRun(run.protocol, "factored").run_all()[-1]
     assert f"pi error {final.pi_error:.3f}" in proc.stdout
@@ -42,9 +50,41 @@ def test_launch_sync_leaves_bag_config_and_figure(tmp_path):
     (["--map", "/nonexistent.map"], "cannot read the map file"),
     (["--t-max", "300"], "must be a multiple of step"),
     (["--mode", "free", "--rate", "0"], "--rate: rate must be in [0.01, 1e+06], got 0.0"),
+    (["--namespace", "1run"], "namespace '1run': expected names of letters"),
 ])
 def test_launch_bad_arguments(tmp_path, args, message):
     proc = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60,
                           cwd=tmp_path)
     assert proc.returncode == 2 and message in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("mode", ["sync", "free"])
+def test_the_launch_files_stop_at_t_max_over_dds(tmp_path, nodes, mode):
+    """The nodes with the launch file's parameters, stopped as its exit handlers stop them: the
+    simulators exit by themselves at t_max, END_OF_RUN's exit stops the learner, the learner's
+    the rest. The bag has the learner's fit at t_max, its policy and its final tau."""
+    t_max, bag = 400, tmp_path / "bag"
+    run = RunConfig(ProtocolConfig(t_max=t_max, step=200, seed=1), mode=mode, rate=500.0)
+    blocks = {"/**": {"ros__parameters": run.parameters()}}
+    for node in system.NODES:
+        params = system.node_parameters(node, recorder=True, monitor=False)
+        if node == "recorder":
+            params["bag"] = str(bag)
+        blocks[system.full_name(node)] = {"ros__parameters": params}
+    params_path = tmp_path / "params.yaml"
+    params_path.write_text(yaml.safe_dump(blocks))
+    for node in system.NODES:
+        nodes.start(node, node_command(node, "--params-file", str(params_path)))
+    for simulator in SIMULATORS:       # by themselves
+        assert nodes.procs[simulator].wait(120) == 0, nodes.describe()
+    assert nodes.stop("em_learner") == 0, nodes.describe()
+    assert set(nodes.stop_all().values()) == {0}, nodes.describe()
+    assert "t_max = 400 reached: exiting" in nodes.stderr(system.END_OF_RUN)
+
+    reader = BagReader(bag)
+    statuses = [contract.decode_diagnostics(deserialize_message(m.data, DiagnosticArray))[0]
+                for m in reader.messages(["/learner/diagnostics"])]
+    assert statuses[-1]["T"] == t_max and statuses[-1]["fit"] == t_max // 200
+    policies = list(reader.messages(["/learner/policy"]))
+    assert len(policies) == len(statuses) and len(list(reader.messages(["/learner/dynamics"])))

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import sys
 import time
-from datetime import datetime
 from functools import partial
+from pathlib import Path
 
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -38,6 +38,7 @@ from imitation_ros.errors import UserError
 from imitation_ros.ros.contract import TOPICS
 from imitation_ros.ros.diagnostics import NodeHealth
 from imitation_ros.ros.runtime import declare, run_node
+from imitation_ros.ros.system import timestamped_bag
 
 #: At most this many queued messages are taken per executor callback (then others get a turn).
 BATCH = 1000
@@ -50,7 +51,8 @@ class Recorder(Node):
     def __init__(self):
         super().__init__("recorder")
         self.params = declare(self, "recorder")
-        bag = self.params.bag or datetime.now().strftime("bags/rosbag2_%Y_%m_%d-%H_%M_%S")
+        # absolute, so the log says where the bag is whatever the working directory
+        bag = Path(self.params.bag).absolute() if self.params.bag else timestamped_bag()
         for name in self.params.topics:     # a definition not found: no bag left behind
             if name in TOPICS:
                 message_definition(type_name_of(TOPICS[name].msg_type))
