@@ -20,15 +20,16 @@
     looked up where setup.py installs it from). They are not run: ros2cli cannot be installed here
     and a node would wait for its peers.
   * ``ros2 launch PKG FILE name:=value``: FILE is in launch/, each name a launch argument of
-    imitation_ros.ros.system and each value valid for its setting.
+    imitation_ros.ros.system and each value valid for its setting (a namespace one).
   * ``ros2 bag info|play BAG`` and ``ros2 topic echo|hz|list [TOPIC]``: the verb, and the topic is
     one of the contract (in any namespace).
-  * ``colcon build|test [--packages-select imitation_ros]`` and ``source install/setup.bash``:
-    the verb and the names only.
+  * ``colcon build|test [--packages-select imitation_ros]`` and ``source install/setup.bash``
+    (or ``.venv/bin/activate``): the verb and the names only.
   * ``python -m benchmarks ...`` (any of this venv's pythons): its ``--help`` runs, every flag is
     in it and every ``--only`` area is a benchmarks/bench_<area>.py.
   * ``python -m pytest ... PATHS``: the paths exist.
-  * ``export``/``unset`` of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` or ``ROS_DOMAIN_ID``: a valid value.
+  * ``export``/``unset`` of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` or ``ROS_DOMAIN_ID``: a valid value;
+    of ``AMENT_PREFIX_PATH``: the venv appended to it (VENV_ON_AMENT_PREFIX_PATH).
   * Any other program fails the test: add a rule here first.
 
 - Every ```python block runs (in a temporary directory).
@@ -72,8 +73,12 @@ PACKAGE = "imitation_ros"
 MARKERS = ("<!-- parameters: begin -->", "<!-- parameters: end -->")
 #: Parameters a node declares itself, outside the settings table (name -> type).
 OWN_PARAMETERS = {"replayer": {"topics": list}}
+#: Parameters rclpy declares in every node (name -> type).
+ROS_PARAMETERS = {"use_sim_time": bool}
 ROS_VARIABLES = {"ROS_AUTOMATIC_DISCOVERY_RANGE": ("LOCALHOST", "SUBNET", "OFF", "SYSTEM_DEFAULT"),
                  "ROS_DOMAIN_ID": None}
+#: How the docs put the venv on AMENT_PREFIX_PATH (as the nodes' one-line error says).
+VENV_ON_AMENT_PREFIX_PATH = ("$AMENT_PREFIX_PATH:$PWD/.venv", "$AMENT_PREFIX_PATH:$VIRTUAL_ENV")
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
        "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", "63")}
 
@@ -226,7 +231,7 @@ def console_scripts() -> dict[str, str]:
 
 
 def check_value(node: str, name: str, text: str) -> None:
-    own = OWN_PARAMETERS.get(node, {})
+    own = {**ROS_PARAMETERS, **OWN_PARAMETERS.get(node, {})}
     declared = {s.name: s for s in settings.for_node(node)}
     assert name in declared or name in own, f"{node} declares no parameter {name!r}"
     value = yaml.safe_load(text)
@@ -282,10 +287,14 @@ def check_launch(args: list[str]) -> None:
     assert (REPO / "launch" / args[1]).is_file(), f"no launch file launch/{args[1]}"
     for argument in args[2:]:
         name, sep, text = argument.partition(":=")
-        assert sep and name in system.LAUNCH_ARGUMENTS, \
-            f"{argument}: the launch file's arguments are {', '.join(system.LAUNCH_ARGUMENTS)}"
-        node = next(n for n in system.NODES if name in system.arguments_for(n))
-        check_value(node, name, text)
+        known = (*system.LAUNCH_ARGUMENTS, *system.RUN_ARGUMENTS)
+        assert sep and name in known, \
+            f"{argument}: the launch file's arguments are {', '.join(known)}"
+        if name == "namespace":
+            system.namespace(text)
+        elif name in system.LAUNCH_ARGUMENTS:
+            node = next(n for n in system.NODES if name in system.arguments_for(n))
+            check_value(node, name, text)
 
 
 def check_ros2(args: list[str]) -> None:
@@ -341,6 +350,9 @@ def check_python(args: list[str]) -> None:
 def check_variable(words: list[str]) -> None:
     for assignment in words[1:]:
         name, _, value = assignment.partition("=")
+        if name == "AMENT_PREFIX_PATH":     # the venv added to what was there
+            assert value in VENV_ON_AMENT_PREFIX_PATH, f"{name}={value}"
+            continue
         assert name in ROS_VARIABLES, f"{words[0]} {name}: no rule for it in this test"
         if words[0] == "unset":
             continue
@@ -380,7 +392,8 @@ def test_shell_command(words, tmp_path):
     elif name == "colcon":
         check_colcon(args)
     elif name == "source":
-        assert args in (["install/setup.bash"], ["/opt/ros/jazzy/setup.bash"]), shlex.join(words)
+        assert args in (["install/setup.bash"], ["/opt/ros/jazzy/setup.bash"],
+                        [".venv/bin/activate"]), shlex.join(words)
     elif re.fullmatch(r"python3?(\.\d+)?", name):
         check_python(args)
     elif name in ("export", "unset"):

@@ -6,8 +6,10 @@ It knows only n_states, n_actions and, for the factored model, the factoring: fr
 observer's epsilon schedule are read only with ``evaluate`` true, to report errors.
 
 Publishes learner/policy after every fit (and the estimate before any data at start-up, which in
-sync mode releases phase 1), learner/diagnostics (one status per fit) and learner/dynamics at
-shutdown and, if ``dynamics_every`` > 0, every that many fits.
+sync mode releases phase 1), learner/diagnostics (one status per fit, sent on /diagnostics too)
+and learner/dynamics at shutdown and, if ``dynamics_every`` > 0, every that many fits; its
+periodic status on /diagnostics (:mod:`imitation_ros.ros.diagnostics`) is ERROR once a stream
+has been silent for ``stale_after`` seconds.
 
 Anyone on the domain may publish on the streams, so the intake is built to be cheap and fair
 (:class:`RawStream`): messages are taken raw and checked byte by byte against the contract's

@@ -11,6 +11,12 @@ its stream topic and the learner's first estimate has arrived (free mode: unless
   message again (a learner that did get it ignores the repeat, counted as ``repeated_step``);
 - ``free``: one step per timer tick at ``rate`` Hz, up to ``t_max`` (0 = no limit).
 
+At ``t_max`` a simulator idles, or with ``exit_at_t_max`` (what a launched run sets) exits 0 once
+its stream is acknowledged: in sync mode after the learner's answer to the last phase, so the
+learner's final fit is out; in free mode after the last step, which the learner's KEEP_ALL reader
+acknowledges only once taken (and fits on at once). Its status on /diagnostics is ERROR while, in
+sync mode, the learner's next policy is ``stale_after`` seconds late.
+
 learner/policy is read with a reliable KEEP_ALL history (acknowledged once taken), so a publisher
 flooding the topic cannot push the learner's estimate out of a shared queue before it is taken;
 an error escaping the policy callback is logged, counted (``internal_error``) and survived.
