@@ -15,6 +15,9 @@
   protocol) steps lost and the run's speed against an unflooded one.
 - ``soak``: ``load`` at the top rate for ``soak_seconds`` (10 minutes in full): the learner's
   resident memory at the start and after 1, 5 and 10 minutes.
+- ``launcher_soak``: ``imitation-ros launch --mode free`` at the top rate, recorded, for
+  ``soak_seconds``, then SIGINT: the resident memory of the launcher and of each node it
+  started at the same marks, its exit status and the nodes left behind (none).
 
 The tests (tests/reliability/test_reliability_load.py, test_reliability_streams.py) run the same
 scenarios at reduced size.
@@ -379,6 +382,53 @@ def soak(seconds: float, directory: Path) -> dict:
             "lost_steps": result["learner"]["lost_steps"], "exit_codes": result["exit_codes"]}
 
 
+def started_nodes(pid: int) -> dict[str, int]:
+    """The nodes a launcher runs (its children ``python -m imitation_ros.ros.nodes.NAME``)."""
+    nodes = {}
+    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        argv = Path(f"/proc/{child}/cmdline").read_bytes().decode().split("\0")
+        modules = [a for a in argv if a.startswith("imitation_ros.ros.nodes.")]
+        if modules:
+            nodes[modules[0].rsplit(".", 1)[1]] = int(child)
+    return nodes
+
+
+def launcher_soak(seconds: float, directory: Path) -> dict:
+    """The launcher in free mode at the top rate for ``seconds``: its resident memory and each
+    node's at SOAK_MARKS, then SIGINT (exit 130, every node stopped, none left behind)."""
+    command = [sys.executable, "-m", "imitation_ros.cli.main", "launch", "--mode", "free",
+               "--rate", str(TOP_RATE), "--t-max", "0", "--step", "5000",
+               "--bag", str(directory / "launcher_soak"), "--timeout", str(seconds + 600)]
+    with open(directory / "launcher_soak.log", "w") as log:
+        launcher = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, env=os.environ.copy())
+    try:
+        nodes: dict[str, int] = {}
+        deadline = time.monotonic() + WAIT
+        while len(nodes) < 4 and time.monotonic() < deadline and launcher.poll() is None:
+            nodes = started_nodes(launcher.pid)
+            time.sleep(0.5)
+        if len(nodes) < 4:
+            raise RuntimeError(f"the launcher started {sorted(nodes)} only")
+        started, samples = time.monotonic(), {}
+        for mark in sorted({m for m in SOAK_MARKS if m < seconds} | {seconds}):
+            time.sleep(max(0.0, started + mark - time.monotonic()))
+            if launcher.poll() is not None:
+                raise RuntimeError(f"the launcher ended early ({launcher.returncode})")
+            samples[mark] = {"launcher": rss_kib(launcher.pid)} | {
+                name: rss_kib(pid) for name, pid in nodes.items()}
+        launcher.send_signal(signal.SIGINT)
+        code = launcher.wait(STOP_TIMEOUT * 2)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+            launcher.wait(STOP_TIMEOUT)
+    left = [pid for pid in nodes.values() if Path(f"/proc/{pid}").exists()]
+    summary = (directory / "launcher_soak.log").read_text().strip().splitlines()
+    return {"seconds": seconds, "rss_kib_at": samples, "exit_code": code,
+            "nodes_left": len(left), "summary": summary[-12:]}
+
+
 def run(quick: bool) -> dict:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     sizes = QUICK if quick else FULL
@@ -397,6 +447,7 @@ def run(quick: bool) -> dict:
         result["flood_sync"] = [flooded_sync(sizes["flood_t_max"], directory, flood)
                                 for flood in (False, True)]
         result["soak"] = soak(sizes["soak_seconds"], directory)
+        result["launcher_soak"] = launcher_soak(sizes["soak_seconds"], directory)
     return result
 
 
@@ -440,4 +491,11 @@ def table(result: dict) -> str:
                  f"({soak_['steps_per_s']:.0f} steps/s): em_learner RSS (MiB) {marks}; "
                  f"max {soak_['rss_max_kib'] / 1024:.1f}, {soak_['n_distinct']} distinct "
                  f"transitions, {soak_['lost_steps']} steps lost")
+    launcher = result["launcher_soak"]
+    lines.append(f"launcher free at the top rate for {launcher['seconds'] / 60:.0f} min, "
+                 f"recorded, then SIGINT: exit {launcher['exit_code']}, "
+                 f"{launcher['nodes_left']} nodes left; RSS (MiB) at each mark:")
+    for mark, rss in launcher["rss_kib_at"].items():
+        lines.append(f"  {mark // 60:>2} min {mark % 60:>2} s: " + ", ".join(
+            f"{name} {kib / 1024:.1f}" for name, kib in sorted(rss.items())))
     return "\n".join(lines)

@@ -26,6 +26,7 @@ is passed on. rclpy is imported only when the command runs.
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -83,8 +84,9 @@ def launch(args) -> int:
     bag = None if args.no_bag else (args.bag or Path("bags") / name)
     if bag is not None and bag.exists():
         raise UserError(f"the bag directory {bag} exists already")
-    timeout = args.timeout or (120.0 + (config.t_max / args.rate * 2 if args.mode == "free"
-                                        else config.t_max / 100))
+    # (t_max 0 runs until a signal: no timeout unless one is asked for)
+    timeout = args.timeout or (math.inf if config.t_max == 0 else 120.0 + (
+        config.t_max / args.rate * 2 if args.mode == "free" else config.t_max / 100))
     env = os.environ.copy()
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
@@ -162,7 +164,7 @@ def status_check(t_max: int):
         for key in STATUS_NUMBERS:
             if not isinstance(status.get(key), (int, float)):
                 return f"{key} missing or not a number"
-        if status["T"] > t_max:
+        if t_max and status["T"] > t_max:
             return "T beyond t_max"
         if last is not None and (status["T"], status["fit"]) <= (last["T"], last["fit"]):
             return "not after the last status"
@@ -173,7 +175,8 @@ def status_check(t_max: int):
 
 def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: Path | None,
               logs: Path, timeout: float, env: dict, signals: StopSignals) -> Outcome:
-    """Run the nodes to T = t_max, or until one of ``signals`` arrives, then stop them."""
+    """Run the nodes to T = t_max (0: no limit), or until one of ``signals`` arrives, then stop
+    them."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
@@ -202,15 +205,15 @@ def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: 
         def running() -> bool:
             return signals.received is None and all(p.poll() is None for p in procs.values())
 
-        with tqdm(total=t_max, desc=f"{run_config.mode} run", unit="step") as bar:
+        with tqdm(total=t_max or None, desc=f"{run_config.mode} run", unit="step") as bar:
             def progressed() -> bool:
                 if monitor.fits and "first" not in clock:
                     clock["first"] = time.perf_counter()
                 bar.update(max(monitor.last_T, 0) - bar.n)
-                return monitor.last_T >= t_max
+                return 0 < t_max <= monitor.last_T
             finished = spin_until(executor, progressed, timeout, running)
         clock["finished"] = time.perf_counter()
-        codes = _stop(procs)
+        codes = _stop(procs, monitor)
         if not finished and signals.received is None:
             failed = [n for n, code in codes.items() if code != 0]
             why = f"{', '.join(failed)} failed" if failed else f"no result within {timeout:.0f} s"
@@ -224,20 +227,22 @@ def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: 
         return Outcome(monitor.fits, timing, monitor.describe_ignored(),
                        None if finished else signals.received, codes)
     finally:
-        _stop(procs)        # (after an error above: in order all the same, so the bag closes)
+        _stop(procs, monitor)  # (after an error above: in order all the same, so the bag closes)
         executor.shutdown()
         monitor.destroy_node()
         rclpy.shutdown(context=context)
 
 
-def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
+def _stop(procs: dict[str, subprocess.Popen], graph) -> dict[str, int]:
     """SIGINT in reverse start order to the nodes still running, each group waited for before
-    the next (SIGKILL after STOP_TIMEOUT); every node's exit code."""
+    the next (SIGKILL after STOP_TIMEOUT); every node's exit code. ``graph`` is a node of ours
+    that sees the ROS graph: a node is signalled once it has joined it (see _joined)."""
     codes = {}
     for group in system.STOP_GROUPS:
         group = [name for name in group if name in procs]
         for name in group:
             if procs[name].poll() is None:
+                _joined(graph, name, procs[name])
                 procs[name].send_signal(signal.SIGINT)
         for name in group:
             try:
@@ -246,6 +251,18 @@ def _stop(procs: dict[str, subprocess.Popen]) -> dict[str, int]:
                 procs[name].kill()
                 codes[name] = procs[name].wait()
     return codes
+
+
+def _joined(graph, name: str, proc: subprocess.Popen) -> None:
+    """Wait (up to STOP_TIMEOUT) until node ``name`` is in the ROS graph or its process has
+    ended. A node takes SIGINT as a request to stop only once it runs rclpy (ros/runtime.py
+    installs its handler first); before, still importing, Python raises KeyboardInterrupt and
+    the node dies with a traceback, so a Ctrl-C right after the launch would read as a
+    failure."""
+    deadline = time.monotonic() + STOP_TIMEOUT
+    while (proc.poll() is None and name not in graph.get_node_names()
+           and time.monotonic() < deadline):
+        time.sleep(0.05)
 
 
 def _logs(logs: Path, procs) -> str:
@@ -268,7 +285,8 @@ def curve_results(run_config: RunConfig, mdp: FlagWorldMDP, fits: list[dict]) ->
 
 def interruption(run_config: RunConfig, outcome: Outcome) -> str:
     """The line saying which signal ended the run where, and how the nodes stopped."""
-    reached = (f"at T={outcome.fits[-1]['T']} of {run_config.protocol.t_max}" if outcome.fits
+    t_max = run_config.protocol.t_max
+    reached = (f"at T={outcome.fits[-1]['T']} of {t_max or 'no limit'}" if outcome.fits
                else "before the learner's first estimate")
     unclean = [f"{name} ({_exit(code)})" for name, code in outcome.codes.items() if code != 0]
     stopped = ("not every node stopped cleanly: " + ", ".join(unclean) if unclean

@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -138,17 +139,20 @@ def test_forged_and_broken_learner_messages_change_nothing(tmp_path, ros_context
     assert BagReader(bag).topics["/mentor/state"].message_count == 401
 
 
-@pytest.mark.parametrize("sig,target", [(signal.SIGINT, "launcher"),
-                                        (signal.SIGTERM, "launcher"),
-                                        (signal.SIGHUP, "launcher"),
-                                        (signal.SIGINT, "group")],
-                         ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGINT-to-the-group"])
-def test_a_signal_stops_every_node_and_closes_the_bag(tmp_path, ros_context, sig, target):
+@pytest.mark.parametrize("sig,target,t_max", [(signal.SIGINT, "launcher", 20000),
+                                              (signal.SIGTERM, "launcher", 20000),
+                                              (signal.SIGHUP, "launcher", 20000),
+                                              (signal.SIGINT, "group", 20000),
+                                              (signal.SIGINT, "launcher", 0)],
+                         ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGINT-to-the-group",
+                              "SIGINT-no-limit"])
+def test_a_signal_stops_every_node_and_closes_the_bag(tmp_path, ros_context, sig, target,
+                                                      t_max):
     context, executor = ros_context
     monitor = RunMonitor("signal_test_monitor", context=context)
     executor.add_node(monitor)
     bag = tmp_path / "bag"
-    proc = _start(tmp_path, "--mode", "free", "--rate", "100", "--t-max", "20000",
+    proc = _start(tmp_path, "--mode", "free", "--rate", "100", "--t-max", str(t_max),
                   "--bag", str(bag))
     nodes: dict[int, str | None] = {}
     try:
@@ -173,7 +177,30 @@ def test_a_signal_stops_every_node_and_closes_the_bag(tmp_path, ros_context, sig
     # (the launcher's own monitor may not have taken the first fit yet when the signal comes:
     # then it says "before the learner's first estimate" instead of "at T=...")
     assert f"interrupted by {sig.name} " in stdout, _output(tmp_path)
-    assert "every node stopped cleanly" in stdout, _output(tmp_path)
+    if t_max == 0 and "interrupted by SIGINT at T=" in stdout:
+        assert " of no limit; " in stdout, _output(tmp_path)
+    assert "; every node stopped cleanly" in stdout, _output(tmp_path)
     assert "Traceback" not in _output(tmp_path)
     assert (bag / "metadata.yaml").is_file() and (bag / RUN_FILE).is_file()
     assert BagReader(bag).topics["/mentor/state"].message_count > 0
+
+
+def test_a_ctrl_c_while_the_nodes_start_stops_them_cleanly(tmp_path):
+    """SIGINT the moment the four nodes are spawned, while they still import: the launcher
+    signals each only once it has joined the ROS graph, so none dies mid-import."""
+    proc = _start(tmp_path, "--mode", "free", "--t-max", "0", "--bag", str(tmp_path / "bag"))
+    nodes: dict[int, str | None] = {}
+    try:
+        deadline = time.monotonic() + WAIT
+        while len(nodes) < 4 and time.monotonic() < deadline and proc.poll() is None:
+            nodes = {pid: _start_time(pid) for pid in descendants(proc.pid)}
+            time.sleep(0.01)
+        assert len(nodes) == 4, _output(tmp_path)
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(WAIT)
+    finally:
+        left = _end(proc, nodes)
+    assert not left, f"nodes left running: {left}"
+    assert code == 130, _output(tmp_path)
+    assert "; every node stopped cleanly" in _output(tmp_path), _output(tmp_path)
+    assert "Traceback" not in _output(tmp_path)
