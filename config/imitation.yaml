@@ -21,6 +21,7 @@
     chunk_size: 786432
     chunk_seconds: 1.0
     max_bag_size: 0
+    max_bag_duration: 0.0
     max_total_size: 0
     compression: "none"
     run_config: ""

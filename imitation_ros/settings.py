@@ -36,6 +36,10 @@ NODES = (*SYSTEM_NODES, "visualizer", "replayer")
 INT_MAX = 2 ** 63 - 1
 MODES = ("sync", "free")
 MODELS = ("unfactored", "factored")
+#: The settings the learner's estimates depend on (the rest evaluate them, pace or record the
+#: run): what an offline refit (`imitation-ros learn`) must know to equal the live learner.
+ESTIMATE_SETTINGS = ("model", "mode", "seed", "run", "refit_every", "map_file", "em_n_iter",
+                     "em_tol", "tau_prior", "pi_prior", "em_init")
 
 
 
@@ -185,13 +189,17 @@ SETTINGS: tuple[Setting, ...] = (
     _s("max_bag_size", 0, "split the bag: once an MCAP file holds this many bytes, the next "
        "message starts the next file (`<bag>_1.mcap`, ...), as `ros2 bag record --max-bag-size`;"
        " 0 = one file", ("recorder",), low=0),
+    _s("max_bag_duration", 0.0, "split the bag: a message received more than this many seconds "
+       "after the first of its file starts the next file, as `ros2 bag record "
+       "--max-bag-duration`; 0 = no split by time", ("recorder",), low=0.0, high=1e9),
     _s("max_total_size", 0, "stop recording once the bag's files hold this many bytes "
        "together: the bag is closed, the node keeps running; 0 = no limit", ("recorder",),
        low=0),
     _s("compression", "none", "chunk compression: none (rosbag2's default) or zstd",
        ("recorder",), choices=("none", "zstd")),
-    _s("run_config", "", "the run's settings (JSON), kept in the bag's MCAP metadata record "
-       "imitation_ros/run for offline refits", ("recorder",)),
+    _s("run_config", "", "the run's settings (JSON), kept in the bag for offline refits: in "
+       "metadata.yaml's custom_data and the MCAP metadata record, both named imitation_ros/run",
+       ("recorder",)),
     _s("depth", 10000, "queue depth of every subscription (at least the contract's)",
        ("recorder",), low=1, high=1_000_000),
     _s("discovery_period", 0.5, "seconds between looks for publishers of topics outside the "

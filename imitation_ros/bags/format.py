@@ -42,8 +42,16 @@ MAX_METADATA_BYTES = 16 * 2 ** 20
 MAX_CUSTOM_DATA = 2 ** 20
 #: Name of the MCAP metadata record in which rosbag2 keeps its serialized metadata.
 ROSBAG2_RECORD = "rosbag2"
-#: Name of the MCAP metadata record holding the run config (key ``config``: the JSON).
+#: Name of the MCAP metadata record holding the run config (key :data:`RUN_CONFIG_KEY`: the
+#: JSON), written when each file starts (so a killed recording keeps it); the same name is the
+#: key of metadata.yaml's ``custom_data`` that holds the JSON too, the one place rosbag2's own
+#: tools carry over.
 METADATA_RECORD = "imitation_ros/run"
+RUN_CONFIG_KEY = "config"
+#: Storage identifiers of metadata.yaml: our own reader's, and those read through rosbags
+#: (another storage, or rosbag2's whole-file or per-message compression).
+MCAP_STORAGE = "mcap"
+SQLITE3_STORAGE = "sqlite3"
 #: The fields of one offered QoS profile, in rosbag2's order. Policies are lower-case names
 #: (numbers before version 9), durations ``{sec, nsec}`` mappings.
 QOS_FIELDS = ("history", "depth", "reliability", "durability", "deadline", "lifespan",
@@ -98,7 +106,7 @@ def bagfile_information(files: list[FileSummary], custom_data: dict | None = Non
     end = max((file.end for file in written), default=0)
     return {
         "version": METADATA_VERSION,
-        "storage_identifier": "mcap",
+        "storage_identifier": MCAP_STORAGE,
         "duration": {"nanoseconds": end - start},
         "starting_time": {"nanoseconds_since_epoch": start},
         "message_count": sum(file.message_count for file in files),
@@ -186,6 +194,12 @@ def _is_profile(item) -> bool:
         name in QOS_FIELDS and (plain(value) or isinstance(value, dict) and all(
             key in ("sec", "nsec") and plain(part) for key, part in value.items()))
         for name, value in item.items())
+
+
+def run_custom_data(run_config: str) -> dict[str, str]:
+    """metadata.yaml's ``custom_data`` of a bag recording a run whose settings are the JSON
+    ``run_config`` (none for "")."""
+    return {METADATA_RECORD: run_config} if run_config else {}
 
 
 def split_file_name(bag_name: str, index: int) -> str:

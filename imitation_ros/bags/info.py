@@ -25,6 +25,8 @@ def describe(reader) -> str:
     records = sorted(name for name in reader.metadata if name != ROSBAG2_RECORD)
     if records:
         lines.append(f"metadata: {', '.join(records)}")
+    if reader.custom_data:
+        lines.append(f"custom data: {', '.join(sorted(reader.custom_data))}")
     return "\n".join(lines)
 
 

@@ -28,8 +28,11 @@ from mcap_ros2.decoder import DecoderFactory
 
 from imitation_ros.bags.format import (
     BAGFILE_INFORMATION,
+    MAX_CUSTOM_DATA,
     MAX_METADATA_BYTES,
+    MCAP_STORAGE,
     METADATA_FILE,
+    ROSBAG2_RECORD,
     load_profiles,
 )
 from imitation_ros.bags.mcapfile import (
@@ -82,13 +85,46 @@ class BagReader:
     def __init__(self, path: Path | str, max_chunk_bytes: int | None = None):
         self.path = Path(path)
         self.max_chunk_bytes = chunk_limit(max_chunk_bytes)
-        self.files = _bag_files(self.path)
+        #: metadata.yaml's rosbag2_bagfile_information (None: a bare file, or a directory
+        #: without one)
+        self.info = bag_metadata(self.path) if self.path.is_dir() else None
+        self.files = _bag_files(self.path, self.info)
         self.topics: dict[str, TopicInfo] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.message_count, self.start_time, self.end_time = 0, None, None
         self._summaries: dict[Path, Summary] = {}
         for file in self.files:
             self._read_summary(file)
+        self._hashes_from_metadata()
+
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """rosbag2's ``custom_data`` string pairs: metadata.yaml's, or (a bare file, or a
+        directory without metadata.yaml) those of the files' ``rosbag2`` records."""
+        if self.info is not None:
+            return string_pairs(self.info.get("custom_data"))
+        pairs: dict[str, str] = {}
+        for name, record in self.metadata.items():
+            if name == ROSBAG2_RECORD:
+                try:
+                    info = yaml.safe_load(record.get("serialized_metadata", ""))
+                except (yaml.YAMLError, ValueError, RecursionError):
+                    continue
+                if isinstance(info, dict):
+                    pairs.update(string_pairs(info.get("custom_data")))
+        return pairs
+
+    def _hashes_from_metadata(self) -> None:
+        """A channel without ``topic_type_hash`` (rosbags-convert leaves it out) takes the
+        type_description_hash metadata.yaml states for its topic."""
+        for entry in (self.info or {}).get("topics_with_message_count") or ():
+            topic = entry.get("topic_metadata") if isinstance(entry, dict) else None
+            if not isinstance(topic, dict):
+                continue
+            known = self.topics.get(topic.get("name"))
+            digest = topic.get("type_description_hash")
+            if known is not None and not known.type_hash and isinstance(digest, str):
+                self.topics[known.name] = replace(known, type_hash=digest)
 
     @property
     def duration(self) -> int:
@@ -266,6 +302,32 @@ class _Chunk:
                           log_time, publish_time)
 
 
+def string_pairs(data) -> dict[str, str]:
+    """The string pairs of rosbag2's ``custom_data`` (anything else in it left out), up to
+    MAX_CUSTOM_DATA characters (YAML aliases let a small file stand for far more)."""
+    kept, budget = {}, MAX_CUSTOM_DATA
+    for key, value in (data.items() if isinstance(data, dict) else ()):
+        if isinstance(key, str) and isinstance(value, str):
+            budget -= len(key) + len(value)
+            if budget < 0:
+                break
+            kept[key] = value
+    return kept
+
+
+def open_bag(path: Path | str, max_chunk_bytes: int | None = None) -> BagReader:
+    """A reader of the bag at ``path``: a :class:`BagReader` for MCAP storage, a
+    :class:`~imitation_ros.bags.foreign.RosbagsBagReader` (through rosbags) for what rosbag2
+    also writes: sqlite3 storage, whole-file or per-message compression."""
+    path = Path(path)
+    info = bag_metadata(path) if path.is_dir() else None
+    if info is not None and (info.get("storage_identifier") != MCAP_STORAGE or
+                             info.get("compression_mode") not in (None, "", "none")):
+        from imitation_ros.bags.foreign import RosbagsBagReader
+        return RosbagsBagReader(path, info)
+    return BagReader(path, max_chunk_bytes)
+
+
 def bag_metadata(directory: Path) -> dict | None:
     """The ``rosbag2_bagfile_information`` of a bag directory's metadata.yaml (None without
     one); BagError if it is not rosbag2 metadata."""
@@ -310,30 +372,38 @@ def _check_inside(directory: Path, file: Path, name: str) -> None:
         raise BagError(f"{directory}: {reprlib.repr(name)} is {where}")
 
 
-def _bag_files(path: Path) -> list[Path]:
+def _bag_files(path: Path, info: dict | None) -> list[Path]:
+    """The MCAP files of the bag at ``path`` (``info``: its metadata.yaml's, if any)."""
     if path.is_file():
         return [path]
     if not path.is_dir():
         raise BagError(f"no bag at {path}")
-    info = bag_metadata(path)
     if info is None:
         files = mcap_files(path)
     else:
-        names = info.get("relative_file_paths")
-        if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
-            raise BagError(f"{path / METADATA_FILE} is not rosbag2 metadata: "
-                           "relative_file_paths is not a list of file names")
-        if info.get("storage_identifier") != "mcap":
+        if info.get("storage_identifier") != MCAP_STORAGE:
             raise BagError(f"{path}: storage {reprlib.repr(info.get('storage_identifier'))} is "
-                           "not mcap")
-        if len(set(names)) != len(names):
-            raise BagError(f"{path / METADATA_FILE}: relative_file_paths names a file twice")
-        files = [path / name for name in names]
-        for name, file in zip(names, files):
-            _check_inside(path, file, name)
+                           "not mcap (open_bag reads it through rosbags)")
+        files = listed_files(path, info)
     if not files:
         raise BagError(f"{path}: no MCAP file in the bag")
     return files
 
 
-__all__ = ["BagError", "BagMessage", "BagReader", "TopicInfo", "bag_metadata", "mcap_files"]
+def listed_files(path: Path, info: dict) -> list[Path]:
+    """The files metadata.yaml's ``relative_file_paths`` names, each checked to be a file in
+    the bag's directory."""
+    names = info.get("relative_file_paths")
+    if not isinstance(names, list) or not all(isinstance(name, str) for name in names):
+        raise BagError(f"{path / METADATA_FILE} is not rosbag2 metadata: "
+                       "relative_file_paths is not a list of file names")
+    if len(set(names)) != len(names):
+        raise BagError(f"{path / METADATA_FILE}: relative_file_paths names a file twice")
+    files = [path / name for name in names]
+    for name, file in zip(names, files):
+        _check_inside(path, file, name)
+    return files
+
+
+__all__ = ["BagError", "BagMessage", "BagReader", "TopicInfo", "bag_metadata", "listed_files",
+           "mcap_files", "open_bag", "string_pairs"]

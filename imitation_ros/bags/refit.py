@@ -22,14 +22,15 @@ fields, a run config that is not one.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 from dataclasses import asdict
 from functools import partial
-from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
 from imitation_ros import messages
+from imitation_ros.settings import ESTIMATE_SETTINGS
 from imitation_ros.bags.reader import BagError
 from imitation_ros.errors import UserError
 
@@ -44,11 +45,85 @@ LAYOUT_BYTES, MAX_DIAGNOSTICS_BYTES = 64 * 1024, 2 ** 20
 
 
 def recorded_config(reader):
-    """The RunConfig the launcher stored in the bag, or None (a bag of someone else's streams)."""
-    from imitation_ros.bags.format import METADATA_RECORD
+    """The RunConfig stored in the bag, or None: metadata.yaml's ``custom_data`` entry
+    ``imitation_ros/run``, else the MCAP metadata record of that name (in a bag a SIGKILL left,
+    repaired, the record is all there is)."""
+    from imitation_ros.bags.format import METADATA_RECORD, RUN_CONFIG_KEY
     from imitation_ros.config import RunConfig
-    record = reader.metadata.get(METADATA_RECORD)
-    return RunConfig.from_json(record["config"]) if record and "config" in record else None
+    text = reader.custom_data.get(METADATA_RECORD)
+    if text is None:
+        text = reader.metadata.get(METADATA_RECORD, {}).get(RUN_CONFIG_KEY)
+    return None if text is None else RunConfig.from_json(text)
+
+
+def run_config_file(path: Path):
+    """The RunConfig in a run.json file (as ``imitation-ros launch`` writes it beside the bag)."""
+    from imitation_ros.config import MAX_RUN_JSON, RunConfig
+    try:
+        if path.stat().st_size > MAX_RUN_JSON:
+            raise UserError(f"{path}: larger than a run config can be")
+        return RunConfig.from_json(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserError(f"{path}: cannot be read: {exc}") from None
+    except UserError as exc:
+        raise UserError(f"{path}: {exc}") from None
+
+
+def run_settings(path, recorded, given: dict, model: str):
+    """``(config, live, evaluate)``: the RunConfig to refit ``model`` with, whether it is the
+    live learner's (the refit is then checked against its recorded fits) and whether the true
+    world is known (errors are then reported against it).
+
+    ``given``: the settings of :data:`ESTIMATE_SETTINGS` set on the command line (name -> value,
+    None = not given; ``model`` may be "both", ``map_file`` "" for the shipped FlagWorld). They
+    replace the ``recorded`` run's own (the refit is then the live learner's only if they equal
+    them); a bag without recorded settings (``recorded`` None) needs every one given, as a refit
+    with any other value than the live learner's is another estimate: a UserError names those
+    missing. Its world (slip, gamma, the observer's epsilon) is unknown: no errors."""
+    from dataclasses import replace
+
+    from imitation_ros import settings
+    from imitation_ros.config import EMSettings, ProtocolConfig, RunConfig
+    from imitation_ros.domain.gridmap import flagworld, load_map
+
+    if recorded is None:
+        missing = [settings.get(name).cli_flag for name in ESTIMATE_SETTINGS
+                   if given.get(name) is None]
+        if missing:
+            raise UserError(
+                f"{path}: the bag holds no run settings (no imitation_ros/run in metadata.yaml's "
+                f"custom_data nor an MCAP record of that name: rosbags-convert, for one, drops "
+                f"both), and learn does not guess them: give --run-config FILE (the run.json "
+                f"beside the original bag) or {' '.join(missing)} as the live em_learner ran "
+                "(--map '' for the shipped FlagWorld)")
+        grid = load_map(given["map_file"]) if given["map_file"] else flagworld()
+        em = EMSettings(**{field: given[name] for field, name in _EM_FIELDS.items()})
+        # (t_max, slip, gamma, epsilon: not the learner's to know; it does not evaluate here)
+        protocol = ProtocolConfig(map_text=grid.text, step=given["refit_every"],
+                                  seed=given["seed"], t_max=0, em=em)
+        config = RunConfig(protocol, model=model, mode=given["mode"], run=given["run"],
+                           map_file=given["map_file"])
+        return config, given["model"] == model, False
+    given = {**given, "model": model}
+    protocol = recorded.protocol
+    if given.get("map_file") is not None:
+        grid = load_map(given["map_file"]) if given["map_file"] else flagworld()
+        protocol = replace(protocol, map_text=grid.text)
+    em = replace(protocol.em, **{field: given[name] for field, name in _EM_FIELDS.items()
+                                 if given.get(name) is not None})
+    protocol = replace(protocol, em=em, **{field: given[name] for field, name in
+                                           (("seed", "seed"), ("step", "refit_every"))
+                                           if given.get(name) is not None})
+    config = replace(recorded, protocol=protocol, **{
+        name: given[name] for name in ("model", "mode", "run") if given.get(name) is not None})
+    if given.get("map_file") is not None:
+        config = replace(config, map_file=given["map_file"])
+    return config, config == recorded, True
+
+
+#: EMSettings' fields and their settings.
+_EM_FIELDS = {"n_iter": "em_n_iter", "tol": "em_tol", "tau_prior": "tau_prior",
+              "pi_prior": "pi_prior", "init": "em_init"}
 
 
 def find_topic(reader, name: str, namespace: str = "") -> str | None:
@@ -63,9 +138,12 @@ def find_topic(reader, name: str, namespace: str = "") -> str | None:
     return matches[0] if matches else None
 
 
-def refit(reader, model: str, config=None, map_file: Path | None = None,
-          seed: int | None = None, namespace: str = "") -> dict:
-    """Replay a bag's streams into a LearnerSession; the final estimates and fit report."""
+def refit(reader, config, namespace: str = "", live: bool = True,
+          evaluate: bool = True) -> dict:
+    """Replay a bag's streams into a LearnerSession with the settings of ``config`` (a
+    RunConfig, its model the one fitted); the final estimates and fit report. ``live``: the
+    config is the recorded run's, so the refit stops at the live learner's last recorded fit
+    and is compared with it; ``evaluate``: report errors against the world ``config`` knows."""
     from imitation_ros.learning.session import LearnerSession
 
     topics = {kind: find_topic(reader, name, namespace)
@@ -75,9 +153,7 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
     if topics["mentor"] is None:
         raise UserError(f"{reader.path}: no {MENTOR} topic (it has "
                         f"{', '.join(sorted(reader.topics)) or 'no topics'})")
-    live = config is not None and config.model == model and seed in (None,
-                                                                      config.protocol.seed)
-    session = LearnerSession(**session_settings(model, config, map_file, seed))
+    session = LearnerSession(**session_settings(config, evaluate))
     recorded = recorded_outputs(reader, topics, session) if live else {}
     last_fit = recorded["fits"][-1]["fit"] if recorded.get("fits") else None
     streams = {topics["mentor"]: ("mentor", messages.decode_mentor_state, session.mentor)}
@@ -87,7 +163,7 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
     cdr = {topic: reader.decoder(topic) for topic in streams}
     values = session.values()
     total = sum(reader.topics[t].message_count for t in streams)
-    for message in tqdm(reader.messages(streams), total=total, desc=f"refit {model}",
+    for message in tqdm(reader.messages(streams), total=total, desc=f"refit {config.model}",
                         unit="msg", leave=False):
         who, decode, feed = streams[message.topic]
         try:
@@ -98,7 +174,7 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
             values = session.fit()
     learner = session.learner
     result = {
-        "seed": session_seed(config, seed), "fits": learner.fits,
+        "seed": config.protocol.seed, "fits": learner.fits,
         "n_states": learner.n_states, "n_actions": learner.n_actions,
         "pi_hat": learner.pi_hat.tolist(), "tau_hat": session.dynamics().tolist(),
         "counts": {"n_mentor": learner.stats.n_mentor, "n_observer": learner.stats.n_observer,
@@ -111,30 +187,20 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
     return result
 
 
-def session_seed(config, seed: int | None) -> int:
-    return seed if seed is not None else (config.protocol.seed if config else 0)
-
-
-def session_settings(model: str, config, map_file: Path | None, seed: int | None) -> dict:
-    """LearnerSession's arguments for the recorded run (or defaults, for a bag without one)."""
-    from imitation_ros.config import EMSettings, ProtocolConfig
+def session_settings(config, evaluate: bool = True) -> dict:
+    """LearnerSession's arguments for the run of ``config`` (a RunConfig), as the live
+    em_learner builds them; ``evaluate``: with the evaluation against the true world."""
     from imitation_ros.control.mentor import Mentor
-    from imitation_ros.domain.gridmap import flagworld, load_map
-    from imitation_ros.domain.mdp import FlagWorldMDP
     from imitation_ros.learning.evaluation import Evaluation
 
-    protocol = config.protocol if config else ProtocolConfig(map_text=flagworld().text)
-    grid = load_map(map_file) if map_file else protocol.grid()
-    mdp = FlagWorldMDP(grid, slip=protocol.slip, gamma=protocol.gamma)
-    evaluation = None
-    if config is not None:     # our own run: the truth is known, report errors as live
-        evaluation = Evaluation(mdp, Mentor.solve(mdp, protocol.value_tol), protocol.epsilon)
+    protocol = config.protocol
+    mdp = protocol.mdp()
+    evaluation = (Evaluation(mdp, Mentor.solve(mdp, protocol.value_tol), protocol.epsilon)
+                  if evaluate else None)
     return dict(n_states=mdp.n_states, n_actions=mdp.n_actions,
-                factoring=mdp.factoring() if model == "factored" else None,
-                seed=session_seed(config, seed), run=config.run if config else 0,
-                refit_every=protocol.step, mode=config.mode if config else "free",
-                em_options=asdict(config.protocol.em if config else EMSettings()),
-                evaluation=evaluation)
+                factoring=mdp.factoring() if config.model == "factored" else None,
+                seed=protocol.seed, run=config.run, refit_every=protocol.step, mode=config.mode,
+                em_options=asdict(protocol.em), evaluation=evaluation)
 
 
 def contract_value(message, cdr, decode, max_bytes: int):

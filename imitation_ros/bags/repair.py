@@ -38,7 +38,6 @@ from mcap.writer import CompressionType
 from imitation_ros import __version__
 from imitation_ros.bags.format import (
     DEFAULT_CHUNK_SIZE,
-    MAX_CUSTOM_DATA,
     METADATA_FILE,
     ROSBAG2_RECORD,
     FileSummary,
@@ -54,7 +53,7 @@ from imitation_ros.bags.mcapfile import (
     chunk_records,
     parse,
 )
-from imitation_ros.bags.reader import BagError, bag_metadata, mcap_files
+from imitation_ros.bags.reader import BagError, bag_metadata, mcap_files, string_pairs
 from imitation_ros.bags.writer import BagFileWriter
 from imitation_ros.errors import UserError
 
@@ -228,22 +227,12 @@ def _intact_records(mcap: McapFile, offset: int, data_end: int, report: FileRepo
 
 
 def _custom_data(bag: Path) -> dict:
-    """The custom_data of the input's metadata.yaml, if it has a readable one: rosbag2's
-    string pairs, up to MAX_CUSTOM_DATA characters (YAML aliases let a small file stand for
-    far more)."""
+    """The custom_data of the input's metadata.yaml, if it has a readable one."""
     try:
         info = bag_metadata(bag) or {}
     except BagError:
         return {}
-    data = info.get("custom_data")
-    kept, budget = {}, MAX_CUSTOM_DATA
-    for key, value in (data.items() if isinstance(data, dict) else ()):
-        if isinstance(key, str) and isinstance(value, str):
-            budget -= len(key) + len(value)
-            if budget < 0:
-                break
-            kept[key] = value
-    return kept
+    return string_pairs(info.get("custom_data"))
 
 
 # -- whole bags ---------------------------------------------------------------------------------

@@ -128,14 +128,16 @@ class BagWriter:
 
     ``max_bag_size`` > 0 splits the bag as rosbag2's ``--max-bag-size`` does: once a file holds
     that many bytes (its summary comes after), the next message starts the next file,
-    ``<bag>_1.mcap``, ``<bag>_2.mcap``, ..., with every topic and metadata record again. A file
+    ``<bag>_1.mcap``, ``<bag>_2.mcap``, ..., with every topic and metadata record again.
+    ``max_bag_duration`` > 0 (seconds) splits as ``--max-bag-duration`` does: a message logged
+    more than that after the file's first message starts the next file. A file
     has its header and metadata records on disk as soon as it starts, so a SIGKILL at any time
     leaves files that ``bag repair`` reads; :meth:`flush` puts the open chunk there too.
     """
 
     def __init__(self, path: Path | str, chunk_size: int = DEFAULT_CHUNK_SIZE,
                  compression: str = "none", custom_data: dict[str, str] | None = None,
-                 max_bag_size: int = 0):
+                 max_bag_size: int = 0, max_bag_duration: float = 0.0):
         if compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {sorted(COMPRESSIONS)}, "
                              f"got {compression!r}")
@@ -143,6 +145,9 @@ class BagWriter:
             raise ValueError(f"chunk_size must be positive, got {chunk_size}")
         if max_bag_size < 0:
             raise ValueError(f"max_bag_size must be 0 (no split) or positive, got {max_bag_size}")
+        if not max_bag_duration >= 0:
+            raise ValueError(f"max_bag_duration must be 0 (no split) or positive, got "
+                             f"{max_bag_duration}")
         self.path = Path(path)
         if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
             raise FileExistsError(f"bag directory {self.path} already exists and is not empty")
@@ -150,6 +155,7 @@ class BagWriter:
         self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         self.chunk_size, self.compression = chunk_size, COMPRESSIONS[compression]
         self.max_bag_size = max_bag_size
+        self.max_bag_duration = round(max_bag_duration * 1e9)      # nanoseconds
         self._topics: dict[str, tuple] = {}       # BagFileWriter.add_topic's arguments, by topic
         self._records: list[tuple[str, dict[str, str]]] = []
         self._closed_files: list[FileSummary] = []
@@ -199,14 +205,21 @@ class BagWriter:
               sequence: int = 0) -> None:
         """One serialized message. ``log_time``: when it was received, ``publish_time``: when it
         was sent (defaults to ``log_time``), both in nanoseconds since the epoch."""
-        if self.max_bag_size and self._file.summary.message_count and \
-                self._written + self._open_chunk >= self.max_bag_size:
+        if self._split_due(log_time):
             self._finish_file()
             self._start_file()
         self._file.write(self._channels[topic], data, log_time,
                          log_time if publish_time is None else publish_time, sequence)
         self._open_chunk += MESSAGE_OVERHEAD + len(data)
         self._count_written()
+
+    def _split_due(self, log_time: int) -> bool:
+        """Whether a message logged at ``log_time`` starts the next file (never the first)."""
+        file = self._file.summary
+        if not file.message_count:
+            return False
+        return bool(self.max_bag_size and self._written + self._open_chunk >= self.max_bag_size
+                    or self.max_bag_duration and log_time - file.start > self.max_bag_duration)
 
     def _count_written(self) -> None:
         written = self._stream.tell()

@@ -7,12 +7,13 @@ from pathlib import Path
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bag", type=Path, help="a rosbag2 directory (or .mcap file)")
+    parser.add_argument("bag", type=Path,
+                        help="a rosbag2 directory (MCAP or sqlite3 storage) or an .mcap file")
 
 
 def run(args) -> int:
-    from imitation_ros.bags import BagReader
+    from imitation_ros.bags import open_bag
     from imitation_ros.bags.info import describe
-    reader = BagReader(args.bag)      # a bad bag is a BagError, a UserError: one line, exit 2
+    reader = open_bag(args.bag)       # a bad bag is a BagError, a UserError: one line, exit 2
     print(describe(reader))
     return 0

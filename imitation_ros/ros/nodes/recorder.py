@@ -10,9 +10,10 @@ indexes, metadata.yaml).
 
 What a SIGKILL can lose is bounded by size and by time: the file's header and the run's
 settings are on disk from the start, and the open chunk is written out once it exceeds
-``chunk_size`` and at least every ``chunk_seconds``. ``max_bag_size`` splits the bag into files
-of about that size; ``max_total_size`` stops the recording (the bag closed, the node still
-running) before the bag grows past it.
+``chunk_size`` and at least every ``chunk_seconds``. ``max_bag_size`` and ``max_bag_duration``
+split the bag into files of about that size or time span; ``max_total_size`` stops the
+recording (the bag closed, the node still running) before the bag grows past it. The run's
+settings (``run_config``) go into metadata.yaml's ``custom_data`` and an MCAP metadata record.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from imitation_ros.bags import (
     message_definition,
     type_name_of,
 )
-from imitation_ros.bags.format import METADATA_RECORD
+from imitation_ros.bags.format import METADATA_RECORD, RUN_CONFIG_KEY, run_custom_data
 from imitation_ros.errors import UserError
 from imitation_ros.ros.contract import TOPICS
 from imitation_ros.ros.runtime import declare, run_node
@@ -53,11 +54,13 @@ class Recorder(Node):
         try:
             self.writer = BagWriter(bag, chunk_size=self.params.chunk_size,
                                     compression=self.params.compression,
-                                    max_bag_size=self.params.max_bag_size)
+                                    custom_data=run_custom_data(self.params.run_config),
+                                    max_bag_size=self.params.max_bag_size,
+                                    max_bag_duration=self.params.max_bag_duration)
         except (OSError, ValueError) as exc:
             raise UserError(f"cannot create the bag: {exc}") from None
         if self.params.run_config:
-            self.writer.add_metadata(METADATA_RECORD, {"config": self.params.run_config})
+            self.writer.add_metadata(METADATA_RECORD, {RUN_CONFIG_KEY: self.params.run_config})
         self.recorded: list = []      # the subscriptions
         self.waiting: list[str] = []
         for name in self.params.topics:
