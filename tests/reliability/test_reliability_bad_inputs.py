@@ -20,6 +20,7 @@ from std_msgs.msg import String
 from imitation_ros.bags import BagWriter
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.ros import contract
+from support.bag_support import DEFAULT_FLAGS
 from support.reliability_support import MDP, reference_learner
 from support.ros_support import node_command
 
@@ -84,7 +85,7 @@ def bags(tmp_path_factory):
 
 
 CLI = [sys.executable, "-m", "imitation_ros.cli.main"]
-LEARN = [*CLI, "learn"]
+LEARN = [*CLI, "learn", *DEFAULT_FLAGS]      # (its bags hold no run settings)
 
 
 @pytest.mark.parametrize("name,words", [

@@ -45,6 +45,10 @@ from imitation_ros.learning.session import LearnerSession
 from imitation_ros.messages import Experience, MentorState
 from imitation_ros.ros import contract
 from imitation_ros.ros.system import node_command
+from support.bag_support import DEFAULT_FLAGS
+
+#: `learn` on a crafted bag (which holds no run settings)
+LEARN = ("learn", *DEFAULT_FLAGS)
 
 INT64 = "std_msgs/msg/Int64MultiArray"
 TOPIC = "/mentor/state"
@@ -193,7 +197,7 @@ def test_a_chunk_bomb_is_refused_before_it_is_decompressed(tmp_path, name):
     make, words = BOMBS[name]
     bag = write(tmp_path / "bomb.mcap", mcap([make()]))
     assert bag.stat().st_size < 200_000
-    line = refused(imitation_ros("learn", bag), words)
+    line = refused(imitation_ros(*LEARN, bag), words)
     assert str(bag) in line
     # the summary alone is sound: bag info needs no chunk
     assert imitation_ros("bag", "info", bag).returncode == 0
@@ -210,12 +214,12 @@ def test_the_chunk_limit_can_be_lowered_and_raised(tmp_path):
     bag = write(tmp_path / "bag.mcap", mcap([plain(data, 1, 200)]))
     assert len(data) > 4096
     small = {"IMITATION_ROS_MAX_CHUNK_BYTES": "4096"}
-    refused(imitation_ros("learn", bag, env=small), "more than the limit of 4 KiB")
+    refused(imitation_ros(*LEARN, bag, env=small), "more than the limit of 4 KiB")
     refused(run(node_command("replayer", "-p", f"bag:={bag}", "-p", "max_chunk_bytes:=4096")),
             "more than the limit of 4 KiB")
-    refused(imitation_ros("learn", bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": "lots"}),
+    refused(imitation_ros(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": "lots"}),
             "IMITATION_ROS_MAX_CHUNK_BYTES must be a positive number of bytes")
-    done = imitation_ros("learn", bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(len(data))})
+    done = imitation_ros(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(len(data))})
     assert done.returncode == 0 and "199 mentor" in done.stdout, done.stderr
 
 
@@ -225,15 +229,15 @@ def test_overlapping_chunks_count_together_against_the_limit(tmp_path):
     bag = write(tmp_path / "bag.mcap", mcap(chunks))
     size = chunks[0].uncompressed_size
     env = {"IMITATION_ROS_MAX_CHUNK_BYTES": str(2 * size)}
-    refused(imitation_ros("learn", bag, env=env), "overlaps in time with chunks held")
-    assert imitation_ros("learn", bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(3 * size)}
+    refused(imitation_ros(*LEARN, bag, env=env), "overlaps in time with chunks held")
+    assert imitation_ros(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(3 * size)}
                          ).returncode == 0
 
 
 # -- records that lie about what they hold ---------------------------------------------------------
 def test_a_message_on_an_unknown_channel(tmp_path):
     bag = write(tmp_path / "bag.mcap", mcap([plain(content(Message(7, 1, state(0), 1, 0)))]))
-    refused(imitation_ros("learn", bag), "on channel 7, which the file does not define")
+    refused(imitation_ros(*LEARN, bag), "on channel 7, which the file does not define")
     repaired(imitation_ros("bag", "repair", bag, "--out", tmp_path / "out.mcap"),
              "0 messages kept", "1 message without a channel dropped")
 
@@ -277,7 +281,7 @@ def test_junk_cdr_and_an_oversized_message_are_rejected_and_counted(tmp_path):
                   len(data))
     bag = write(tmp_path / "bag.mcap", mcap([chunk]))
     assert bag.stat().st_size < 100_000
-    done = imitation_ros("learn", bag)
+    done = imitation_ros(*LEARN, bag)
     assert done.returncode == 0, done.stderr
     assert "rejected: mentor_bad_layout 1, mentor_undecodable 1" in done.stdout, done.stdout
     assert "1 mentor and 0 observer transitions" in done.stdout
@@ -287,7 +291,7 @@ def live_bag(path, forged):
     """A recorded run (its config, the learner's input streams, the fits and estimates a
     learner fed them published) followed by ``forged`` learner/policy and diagnostics."""
     config = RunConfig(ProtocolConfig(t_max=200, step=100, seed=2))
-    session = LearnerSession(**session_settings(config.model, config, None, None))
+    session = LearnerSession(**session_settings(config))
     run_ = ImitationRun(config.protocol, config.model)
     with BagWriter(path) as writer:
         writer.add_metadata(METADATA_RECORD, {"config": config.to_json()})

@@ -185,7 +185,7 @@ def protocol_bag(tmp_path_factory):
 
 def test_learn_equals_the_core_learner_fed_directly(protocol_bag, tmp_path):
     path, config, run = protocol_bag
-    result = refit(BagReader(path), "factored", RunConfig(config, model="factored"))
+    result = refit(BagReader(path), RunConfig(config, model="factored"))
     assert result["fits"] == run.learner.fits == 3
     np.testing.assert_array_equal(np.array(result["pi_hat"]), run.learner.pi_hat)
     np.testing.assert_array_equal(np.array(result["tau_hat"]), run.learner.model.tau_.dense())
@@ -211,7 +211,7 @@ def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, moni
     assert spin_until(executor, lambda: node.fits, 30, nodes.alive), nodes.describe()
     nodes.start("replayer", node_command("replayer", "-p", f"bag:={path}", "-p", "rate:=0.0",
                                          "-p", "min_subscribers:=1"))
-    expected = refit(BagReader(path), "factored", run_config)
+    expected = refit(BagReader(path), run_config)
     assert spin_until(executor, lambda: node.last_T >= config.t_max, 60,
                       lambda: nodes.procs["em_learner"].poll() is None), nodes.describe()
     live = node.fits[-1]

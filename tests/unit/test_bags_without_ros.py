@@ -72,7 +72,7 @@ def live_bag(tmp_path_factory):
     fit; and that learner's session."""
     config = ProtocolConfig(t_max=200, step=100, seed=6)
     run_config = RunConfig(config, model=MODEL)
-    session = LearnerSession(**session_settings(MODEL, run_config, None, None))
+    session = LearnerSession(**session_settings(run_config))
     path = tmp_path_factory.mktemp("live") / "bag"
     topics = {"mentor": "/mentor/state", "observer": "/observer/experience",
               "policy": "/learner/policy", "dynamics": "/learner/dynamics",
