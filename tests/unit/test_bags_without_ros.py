@@ -11,16 +11,10 @@ import sys
 
 import numpy as np
 import pytest
-from rclpy.serialization import serialize_message
 
-from imitation_ros.bags import BagReader, BagWriter, type_name_of
-from imitation_ros.bags.format import METADATA_RECORD
-from imitation_ros.bags.refit import session_settings
+from imitation_ros.bags import BagReader
 from imitation_ros.config import ProtocolConfig, RunConfig
-from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.learning.session import LearnerSession
-from imitation_ros.messages import Experience, MentorState
-from imitation_ros.ros import contract
+from support.bag_support import rosbags_convert, settings_flags, write_live_bag
 
 MODEL = "unfactored"
 #: Where a bad mentor/state message (a wrong layout label) goes into the stream.
@@ -40,89 +34,46 @@ sys.meta_path.insert(0, NoROS())
 COMMANDS = BLOCKER + """
 import importlib, json
 for module in ("imitation_ros.bags", "imitation_ros.bags.reader", "imitation_ros.bags.format",
-               "imitation_ros.bags.info", "imitation_ros.bags.repair", "imitation_ros.bags.refit"):
+               "imitation_ros.bags.info", "imitation_ros.bags.repair", "imitation_ros.bags.refit",
+               "imitation_ros.bags.foreign"):
     importlib.import_module(module)
 from imitation_ros.cli.main import main
-bag, killed, repaired, estimates = sys.argv[1:]
+bag, killed, repaired, estimates, sqlite, sqlite_estimates, *flags = sys.argv[1:]
 codes = [main(["bag", "info", bag]), main(["bag", "repair", killed, "--out", repaired]),
-         main(["learn", bag, "--out", estimates])]
+         main(["learn", bag, "--out", estimates]),
+         main(["learn", sqlite, *flags, "--out", sqlite_estimates])]
 loaded = sorted(name for name in sys.modules if ROS.fullmatch(name.split(".")[0]))
 print(json.dumps({"codes": codes, "ros_modules": loaded}))
 """
 
 
-def streams(config: ProtocolConfig):
-    """The mentor's and the observer's messages of one protocol run (as plain values, with
-    the log time order of the bag), from the protocol's own simulators."""
-    run = ImitationRun(config, MODEL)
-    out = [("mentor", MentorState(0, True, run.mentor_env.state)),
-           ("observer", Experience(0, True, run.observer_env.state, -1))]
-    for step in range(1, config.t_max + 1):
-        state, _ = run.mentor_step()
-        out.append(("mentor", MentorState(step, False, state)))
-        state, action, _ = run.observer_step()
-        out.append(("observer", Experience(step, False, state, action)))
-    return out
-
-
 @pytest.fixture(scope="module")
 def live_bag(tmp_path_factory):
-    """A bag as the recorder leaves it: the run's config, the learner's input streams (one
-    message breaking the contract) and what a learner fed them directly published after each
-    fit; and that learner's session."""
-    config = ProtocolConfig(t_max=200, step=100, seed=6)
-    run_config = RunConfig(config, model=MODEL)
-    session = LearnerSession(**session_settings(run_config))
+    """A bag as the recorder leaves it (one message breaking the contract), and the session of
+    the learner fed its streams directly."""
+    config = RunConfig(ProtocolConfig(t_max=200, step=100, seed=6), model=MODEL)
     path = tmp_path_factory.mktemp("live") / "bag"
-    topics = {"mentor": "/mentor/state", "observer": "/observer/experience",
-              "policy": "/learner/policy", "dynamics": "/learner/dynamics",
-              "diagnostics": "/learner/diagnostics"}
-    fits = []
-    with BagWriter(path, chunk_size=4096) as writer:
-        writer.add_metadata(METADATA_RECORD, {"config": run_config.to_json()})
-        for topic in topics.values():
-            spec = contract.TOPICS[topic.lstrip("/")]
-            writer.add_topic(topic, type_name_of(spec.msg_type), [spec.qos])
-        clock = iter(range(1, 10 ** 6))
-
-        def publish(kind, msg):
-            writer.write(topics[kind], serialize_message(msg), log_time=next(clock))
-
-        for i, (who, value) in enumerate(streams(config)):
-            if i == BAD_AT:
-                bad = contract.encode_mentor_state(1, False, 0)
-                bad.layout.dim[0].label = "state"
-                publish("mentor", bad)
-                session.reject("mentor", "bad_layout")
-            if who == "mentor":
-                publish(who, contract.encode_mentor_state(*value))
-                session.mentor(value)
-            else:
-                publish(who, contract.encode_experience(*value))
-                session.experience(value)
-            while session.fit_due():
-                fits.append(session.fit())
-                publish("policy", contract.encode_policy(session.learner.pi_hat))
-                publish("diagnostics", contract.encode_diagnostics("/em_learner", "fit",
-                                                                   fits[-1]))
-        publish("dynamics", contract.encode_dynamics(session.dynamics()))
+    session, fits = write_live_bag(path, config, bad_at=BAD_AT)
     assert len(fits) == 2 and session.learner.rejected == {"mentor_bad_layout": 1}
-    return path, session, fits[-1]
+    return path, config, session, fits[-1]
 
 
 def test_info_repair_and_learn_run_with_ros_blocked(live_bag, tmp_path):
-    path, session, last_fit = live_bag
+    path, config, session, last_fit = live_bag
     (mcap,) = path.glob("*.mcap")
     killed = tmp_path / "killed"
     killed.mkdir()
     (killed / mcap.name).write_bytes(mcap.read_bytes()[:mcap.stat().st_size * 2 // 3])
     repaired, estimates = tmp_path / "repaired", tmp_path / "estimates.json"
+    sqlite, sqlite_estimates = tmp_path / "sqlite", tmp_path / "sqlite_estimates.json"
+    rosbags_convert(path, sqlite)       # (rosbags' storage: sqlite3, no run settings)
     done = subprocess.run([sys.executable, "-c", COMMANDS, str(path), str(killed),
-                           str(repaired), str(estimates)], capture_output=True, text=True,
+                           str(repaired), str(estimates), str(sqlite), str(sqlite_estimates),
+                           *settings_flags(config)], capture_output=True, text=True,
                           timeout=60)
     assert done.returncode == 0, done.stderr
     *printed, last = done.stdout.splitlines()
-    assert json.loads(last) == {"codes": [0, 0, 0], "ros_modules": []}, done.stderr
+    assert json.loads(last) == {"codes": [0, 0, 0, 0], "ros_modules": []}, done.stderr
     printed = "\n".join(printed)
 
     # bag info: every topic with its count and the QoS offered
@@ -150,3 +101,8 @@ def test_info_repair_and_learn_run_with_ros_blocked(live_bag, tmp_path):
     timing = ("fit_seconds",)
     assert {k: v for k, v in result["fit_report"].items() if k not in timing} == \
         {k: v for k, v in json.loads(json.dumps(last_fit)).items() if k not in timing}
+    # and from the sqlite3 storage, through rosbags, with the settings given
+    from_sqlite = json.loads(sqlite_estimates.read_text())["models"][MODEL]
+    assert from_sqlite["recorded"] == result["recorded"]
+    assert {k: from_sqlite[k] for k in ("fits", "pi_hat", "tau_hat", "counts")} == \
+        {k: result[k] for k in ("fits", "pi_hat", "tau_hat", "counts")}
