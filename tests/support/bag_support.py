@@ -65,7 +65,8 @@ def write_live_bag(path: Path, config: RunConfig, bad_at: int | None = None,
     """A bag as the recorder leaves it: the run's settings (the MCAP record if ``record``,
     metadata.yaml's custom_data if ``custom_data``), the learner's input streams (at
     ``bad_at`` one mentor/state message breaking the contract) and what a learner fed them
-    directly published after each fit, messages ``spacing_ns`` apart; returns that learner's
+    directly published after each fit, messages ``spacing_ns`` apart (each sent 1 ns before it
+    is logged); returns that learner's
     session and its fits. ``writer_options`` go to the BagWriter (chunk size, splits)."""
     session = LearnerSession(**session_settings(config))
     fits = []
@@ -80,7 +81,9 @@ def write_live_bag(path: Path, config: RunConfig, bad_at: int | None = None,
         clock = iter(range(spacing_ns, 10 ** 15, spacing_ns))
 
         def publish(kind, msg):
-            writer.write(LIVE_TOPICS[kind], serialize_message(msg), log_time=next(clock))
+            log_time = next(clock)      # (received a nanosecond after it was sent)
+            writer.write(LIVE_TOPICS[kind], serialize_message(msg), log_time=log_time,
+                         publish_time=log_time - 1)
 
         for i, (who, value) in enumerate(protocol_streams(config)):
             if i == bad_at:
