@@ -1,10 +1,11 @@
 """The recorder as a real node over DDS (localhost): what a SIGKILL early in a run leaves (the
 header and settings at once, the open chunk at least every `chunk_seconds`), bags split by size
-(`max_bag_size`) as every reader of bags reads them, and a recording stopped at
-`max_total_size`."""
+(`max_bag_size`) as every reader of bags reads them, split by duration (`max_bag_duration`),
+and a recording stopped at `max_total_size`."""
 
 import shutil
 import signal
+import time
 
 import pytest
 import yaml
@@ -180,3 +181,31 @@ def test_the_recording_stops_at_max_total_size(publishers, nodes, tmp_path):
     streams = [steps_in(bag, topic) for topic in ("/mentor/state", "/observer/experience")]
     assert 0 < sum(map(len, streams)) < n
     assert all(steps == list(range(len(steps))) for steps in streams)
+
+
+def test_a_bag_split_by_duration_keeps_the_settings_in_custom_data(publishers, nodes, tmp_path,
+                                                                   capsys):
+    """`max_bag_duration` as `ros2 bag record --max-bag-duration`: four bursts 0.4 s apart into
+    files of at most 0.3 s each, every file starting with the first message more than 0.3 s
+    after the previous file's first; the run's settings in metadata.yaml's custom_data."""
+    executor, pubs = publishers
+    bag = tmp_path / "timed"
+    recorder(nodes, bag, max_bag_duration=0.3, chunk_size=2048)
+    bursts, n = 4, 50
+    for burst in range(bursts):
+        if burst:
+            time.sleep(0.4)
+        publish(executor, pubs, nodes, range(burst * n, (burst + 1) * n))
+    assert nodes.stop("recorder") == 0, nodes.describe()
+    info = yaml.safe_load((bag / METADATA_FILE).read_text())["rosbag2_bagfile_information"]
+    assert info["custom_data"] == {METADATA_RECORD: RUN_CONFIG}
+    starts = []
+    for file in BagReader(bag).files:
+        times = [m.log_time for m in BagReader(file).messages()]
+        assert times[-1] - times[0] <= 0.3e9, file
+        starts.append(times[0])
+    assert len(starts) >= bursts
+    assert all(later - earlier > 0.3e9 for earlier, later in zip(starts, starts[1:]))
+    assert steps_in(bag) == list(range(bursts * n))
+    assert main(["learn", str(bag)]) == 0       # (its settings from custom_data)
+    assert "equals" not in capsys.readouterr().out      # (no learner was recorded)
