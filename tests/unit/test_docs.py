@@ -29,6 +29,9 @@
     in it and every ``--only`` area is a benchmarks/bench_<area>.py.
   * ``python -m pytest ... PATHS``: the paths exist.
   * ``export``/``unset`` of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` or ``ROS_DOMAIN_ID``: a valid value.
+  * ``rosbags-convert ...`` (rosbags' converter, in this venv): every ``--flag`` is in its
+    ``--help``, and every value of ``--dst-storage``, ``--compress`` and ``--compress-mode`` one
+    of the choices it lists there.
   * Any other program fails the test: add a rule here first.
 
 - Every ```python block runs (in a temporary directory).
@@ -350,6 +353,18 @@ def check_variable(words: list[str]) -> None:
             assert value in ROS_VARIABLES[name], f"{name}={value}"
 
 
+def check_rosbags_convert(args: list[str]) -> None:
+    text = help_text((str(BIN / "rosbags-convert"),))
+    for flag, value in zip(args, [*args[1:], ""]):
+        if not flag.startswith("--"):
+            continue
+        assert re.search(rf"(^|\s){re.escape(flag)}\b", text), \
+            f"rosbags-convert: no {flag} in --help"
+        if flag in ("--dst-storage", "--compress", "--compress-mode"):
+            choices = re.search(rf"{re.escape(flag)} {{([\w,]+)}}", text).group(1).split(",")
+            assert value in choices, f"rosbags-convert {flag} {value}: one of {choices}"
+
+
 # -- the tests -----------------------------------------------------------------------------------
 def test_readme_is_short():
     lines = len(README.read_text().splitlines())
@@ -385,6 +400,8 @@ def test_shell_command(words, tmp_path):
         check_python(args)
     elif name in ("export", "unset"):
         check_variable(words)
+    elif name == "rosbags-convert":
+        check_rosbags_convert(args)
     else:
         pytest.fail(f"{shlex.join(words)}: no rule for {name!r} in this test (see its docstring)")
 
