@@ -23,8 +23,13 @@ from rosbags.typesys import Stores, get_typestore
 from imitation_ros.bags.format import METADATA_FILE, load_profiles
 from imitation_ros.bags.reader import BagError, BagMessage, BagReader, TopicInfo, listed_files
 
+try:        # the zstd rosbags decompresses with: the standard library's from Python 3.14 on
+    from compression.zstd import ZstdError
+except ImportError:
+    from backports.zstd import ZstdError
+
 #: What rosbags raises for a bag it cannot read, besides its ReaderError.
-_READ_ERRORS = (ReaderError, sqlite3.Error, OSError, ValueError, KeyError, TypeError,
+_READ_ERRORS = (ReaderError, sqlite3.Error, ZstdError, OSError, ValueError, KeyError, TypeError,
                 AttributeError, EOFError)
 
 

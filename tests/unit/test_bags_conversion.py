@@ -5,6 +5,7 @@ them (and equal to the live learner once they are given). What the conversion ke
 is measured here (docs/bags.md states it). No DDS."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -160,3 +161,20 @@ def test_learn_takes_the_settings_from_custom_data_alone_and_flags_override(tmp_
         done.stdout
     done = learn(bag, "--seed", 11)     # the run's own: still the live learner
     assert "equals the live learner's final fit" in done.stdout, done.stdout
+
+
+@pytest.mark.parametrize("name", ["sqlite3", "mcap, zstd file"])
+@pytest.mark.parametrize("damage", ["truncated", "garbage"])
+def test_a_damaged_converted_bag_is_refused_in_one_line(live, name, damage, tmp_path):
+    _, _, converted = live
+    bag = tmp_path / "bag"
+    shutil.copytree(converted[name], bag)
+    (file,) = [f for f in bag.iterdir() if f.name != METADATA_FILE]
+    data = file.read_bytes()
+    file.write_bytes(data[:len(data) // 3] if damage == "truncated" else bytes(range(256)) * 20)
+    for command in (["bag", "info", bag], ["learn", bag, *settings_flags(CONFIG)]):
+        done = subprocess.run([sys.executable, "-m", "imitation_ros.cli.main",
+                               *map(str, command)], capture_output=True, text=True, timeout=60)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and "rosbags cannot read" in lines[0], \
+            done.stderr
