@@ -39,10 +39,13 @@ from imitation_ros import __version__
 from imitation_ros.bags.format import (
     DEFAULT_CHUNK_SIZE,
     METADATA_FILE,
+    METADATA_RECORD,
     ROSBAG2_RECORD,
+    RUN_CONFIG_KEY,
     FileSummary,
     bagfile_information,
     metadata_yaml,
+    run_custom_data,
 )
 from imitation_ros.bags.mcapfile import (
     PREFIX,
@@ -75,6 +78,9 @@ class FileReport:
     unreadable: list[tuple[int, int, str]] = field(default_factory=list)
     complete: bool = False       # the file was closed: its summary and footer are intact
     dropped: int = 0             # messages whose channel record did not survive
+    #: the repaired file's custom_data: the input metadata.yaml's, or without one the run's
+    #: settings if their record survived
+    custom_data: dict[str, str] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -123,6 +129,7 @@ class _Rewriter:
         self.schemas: dict[int, Schema] = {}
         self.schema_ids: dict[int, int] = {}
         self.channel_ids: dict[int, int] = {}
+        self.run_config = ""        # the run's settings, if their record is among the records
 
     def copy(self, record) -> None:
         if isinstance(record, Schema) and record.id not in self.schema_ids:
@@ -151,6 +158,8 @@ class _Rewriter:
         elif isinstance(record, Metadata) and record.name != ROSBAG2_RECORD:
             # (the rosbag2 record is rewritten from the repaired content at the end)
             self.file.add_metadata(record.name, dict(record.metadata))
+            if record.name == METADATA_RECORD:
+                self.run_config = record.metadata.get(RUN_CONFIG_KEY, "")
         elif isinstance(record, Attachment):
             self.file.add_attachment(record.create_time, record.log_time, record.name,
                                      record.media_type, record.data)
@@ -159,7 +168,9 @@ class _Rewriter:
 def repair_file(source: Path, target: Path, name: str | None = None,
                 custom_data: dict | None = None) -> FileReport:
     """Write to ``target`` a valid MCAP holding every record of ``source`` that survived;
-    ``custom_data`` goes into its rosbag2 record. Chunks are read up to
+    ``custom_data`` goes into its rosbag2 record (None: there was no metadata.yaml to take it
+    from, as after a SIGKILL; it holds the run's settings, if their record survived). Chunks
+    are read up to
     :func:`~imitation_ros.bags.mcapfile.chunk_limit`."""
     try:
         mcap = McapFile(source, chunk_limit())
@@ -189,7 +200,9 @@ def repair_file(source: Path, target: Path, name: str | None = None,
             rewriter = _Rewriter(file, report, known)
             for record in itertools.chain(first, intact):
                 rewriter.copy(record)
-            file.finish(custom_data)
+            report.custom_data = (string_pairs(run_custom_data(rewriter.run_config))
+                                  if custom_data is None else custom_data)
+            file.finish(report.custom_data)
             out.flush()
             os.fsync(out.fileno())
     return report
@@ -226,13 +239,13 @@ def _intact_records(mcap: McapFile, offset: int, data_end: int, report: FileRepo
         offset += PREFIX.size + len(body)
 
 
-def _custom_data(bag: Path) -> dict:
-    """The custom_data of the input's metadata.yaml, if it has a readable one."""
+def _custom_data(bag: Path) -> dict | None:
+    """The custom_data of the input's metadata.yaml; None without a readable one."""
     try:
-        info = bag_metadata(bag) or {}
+        info = bag_metadata(bag)
     except BagError:
-        return {}
-    return string_pairs(info.get("custom_data"))
+        return None
+    return None if info is None else string_pairs(info.get("custom_data"))
 
 
 # -- whole bags ---------------------------------------------------------------------------------
@@ -290,6 +303,10 @@ def _write_bag(source: Path, files: list[Path], directory: Path) -> list[FileRep
             reports.append(repair_file(file, temporaries[-1], file.name, custom_data))
         metadata = directory / f".{METADATA_FILE}.tmp"
         temporaries.append(metadata)
+        if custom_data is None:
+            custom_data = {}
+            for report in reports:
+                custom_data.update(report.custom_data)
         info = bagfile_information([report.content for report in reports], custom_data)
         metadata.write_text(metadata_yaml(info), encoding="utf-8")
     except BaseException:

@@ -103,6 +103,7 @@ def test_an_early_sigkill_leaves_a_bag_repair_reads(publishers, nodes, tmp_path)
     assert steps_in(tmp_path / "repaired") == list(range(n))
     reader = BagReader(tmp_path / "repaired")
     assert reader.metadata[METADATA_RECORD] == {"config": RUN_CONFIG}
+    assert reader.custom_data == {METADATA_RECORD: RUN_CONFIG}     # (from the record)
 
 
 def test_a_split_bag_is_read_by_every_reader_of_bags(publishers, nodes, tmp_path, capsys):

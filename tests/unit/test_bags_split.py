@@ -121,7 +121,10 @@ def test_learn_info_and_repair_read_a_split_bag_as_the_whole(bags, name, tmp_pat
     (killed / split.files[-1].name).write_bytes(last[:len(last) // 2])
     capsys.readouterr()
     assert main(["bag", "repair", str(killed), "--out", str(tmp_path / "killed_repaired")]) == 0
-    kept = list(BagReader(tmp_path / "killed_repaired").messages())
+    kept_bag = BagReader(tmp_path / "killed_repaired")
+    kept = list(kept_bag.messages())
+    # no metadata.yaml to take custom_data from: the run's settings come from their record
+    assert kept_bag.custom_data == split.custom_data != {}
     before_last = sum(BagReader(f).message_count for f in split.files[:-1])
     assert before_last <= len(kept) < whole.message_count
     assert kept == list(whole.messages())[:len(kept)]
