@@ -84,7 +84,6 @@ def run_settings(path, recorded, given: dict, model: str):
 
     from imitation_ros import settings
     from imitation_ros.config import EMSettings, ProtocolConfig, RunConfig
-    from imitation_ros.domain.gridmap import flagworld, load_map
 
     if recorded is None:
         missing = [settings.get(name).cli_flag for name in ESTIMATE_SETTINGS
@@ -96,7 +95,7 @@ def run_settings(path, recorded, given: dict, model: str):
                 f"both), and learn does not guess them: give --run-config FILE (the run.json "
                 f"beside the original bag) or {' '.join(missing)} as the live em_learner ran "
                 "(--map '' for the shipped FlagWorld)")
-        grid = load_map(given["map_file"]) if given["map_file"] else flagworld()
+        grid = _grid(given["map_file"])
         em = EMSettings(**{field: given[name] for field, name in _EM_FIELDS.items()})
         # (t_max, slip, gamma, epsilon: not the learner's to know; it does not evaluate here)
         protocol = ProtocolConfig(map_text=grid.text, step=given["refit_every"],
@@ -107,8 +106,7 @@ def run_settings(path, recorded, given: dict, model: str):
     given = {**given, "model": model}
     protocol = recorded.protocol
     if given.get("map_file") is not None:
-        grid = load_map(given["map_file"]) if given["map_file"] else flagworld()
-        protocol = replace(protocol, map_text=grid.text)
+        protocol = replace(protocol, map_text=_grid(given["map_file"]).text)
     em = replace(protocol.em, **{field: given[name] for field, name in _EM_FIELDS.items()
                                  if given.get(name) is not None})
     protocol = replace(protocol, em=em, **{field: given[name] for field, name in
@@ -119,6 +117,12 @@ def run_settings(path, recorded, given: dict, model: str):
     if given.get("map_file") is not None:
         config = replace(config, map_file=given["map_file"])
     return config, config == recorded, True
+
+
+def _grid(map_file: str):
+    """The map of a ``--map`` value ("" = the shipped FlagWorld)."""
+    from imitation_ros.domain.gridmap import flagworld, load_map
+    return load_map(map_file) if map_file else flagworld()
 
 
 #: EMSettings' fields and their settings.
