@@ -34,6 +34,7 @@ setup(
             "mentor_sim = imitation_ros.ros.nodes.mentor_sim:main",
             "observer_agent = imitation_ros.ros.nodes.observer_agent:main",
             "em_learner = imitation_ros.ros.nodes.em_learner:main",
+            "em_learner_managed = imitation_ros.ros.nodes.em_learner_managed:main",
             "recorder = imitation_ros.ros.nodes.recorder:main",
             "replayer = imitation_ros.ros.nodes.replayer:main",
             "visualizer = imitation_ros.ros.nodes.visualizer:main",

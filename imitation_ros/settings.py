@@ -36,6 +36,13 @@ NODES = (*SYSTEM_NODES, "visualizer", "replayer")
 INT_MAX = 2 ** 63 - 1
 MODES = ("sync", "free")
 MODELS = ("unfactored", "factored")
+#: Why a setting is read-only, unless it says otherwise.
+FIXED_AT_START = "read once at start-up; restart the node to change it"
+_WORLD_FIXED = "the world and the mentor's policy are built from it at start-up"
+_RUN_FIXED = "the random streams, the lockstep and the learner are set up from it at start-up"
+_MODEL_FIXED = "the learner's counts and model are sized by it at start-up"
+_EM_FIXED = "a checkpoint resumes only with the EM options it was written with"
+_EPSILON = "observer_agent: from its next estimate (the next phase); em_learner: from its next fit"
 
 
 
@@ -49,7 +56,10 @@ class Setting:
     """One setting. ``low``/``high`` bound a number (inclusive), ``choices`` a string;
     ``shared`` settings go in the ``/**`` block of the parameter file (every node of a run
     reads them), the others in the block of each node that declares them; ``flag`` is the
-    command-line flag where it differs from ``--name-with-dashes``."""
+    command-line flag where it differs from ``--name-with-dashes``. ``writable`` are the nodes
+    on which the setting may change while they run (through the parameter services), and
+    ``takes_effect`` says when a change does there; on every other node it is read-only, and
+    ``fixed`` says why."""
 
     name: str
     default: bool | int | float | str | tuple
@@ -60,6 +70,9 @@ class Setting:
     choices: tuple[str, ...] = ()
     shared: bool = False
     flag: str = ""
+    writable: tuple[str, ...] = ()
+    takes_effect: str = ""
+    fixed: str = FIXED_AT_START
 
     @property
     def type(self) -> type:
@@ -73,6 +86,20 @@ class Setting:
     def ros_default(self):
         """The default as a ROS parameter value (a string array is a list)."""
         return list(self.default) if isinstance(self.default, tuple) else self.default
+
+    def writable_on(self, node: str) -> bool:
+        return node in self.writable
+
+    def run_time(self, node: str) -> str:
+        """What a change while ``node`` runs does: when it takes effect, or why it is refused."""
+        if self.writable_on(node):
+            return f"writable: {self.takes_effect}"
+        return f"read-only: {self.fixed}"
+
+    def description(self, node: str) -> str:
+        """The parameter's description on ``node`` (its ROS descriptor's): the help, then
+        whether and when it can change while the node runs."""
+        return f"{self.help} [{self.run_time(node)}]"
 
     def constraint(self) -> str:
         """The allowed values in words ("" if any value of the type is)."""
@@ -108,60 +135,81 @@ _WORLD_NODES = RUN_NODES           # the learner reads the world to evaluate
 SETTINGS: tuple[Setting, ...] = (
     # -- the run ----------------------------------------------------------------------------------
     _s("mode", "sync", "sync: lockstep per phase, deterministic (equals the batch protocol); "
-       "free: mentor and observer step at `rate` Hz", _EVERY_RUN_NODE, choices=MODES, shared=True),
+       "free: mentor and observer step at `rate` Hz", _EVERY_RUN_NODE, choices=MODES, shared=True,
+       fixed=_RUN_FIXED),
     _s("seed", 0, "seed of the run; each component draws from its own stream of it",
-       _EVERY_RUN_NODE, low=0, shared=True),
+       _EVERY_RUN_NODE, low=0, shared=True, fixed=_RUN_FIXED),
     _s("run", 0, "run index (a second key of the random streams)", _EVERY_RUN_NODE, low=0,
-       shared=True),
+       shared=True, fixed=_RUN_FIXED),
     _s("refit_every", 200, "the learner refits every this many mentor steps (the phase length "
-       "in sync mode)", _EVERY_RUN_NODE, low=1, shared=True, flag="--step"),
+       "in sync mode)", _EVERY_RUN_NODE, low=1, shared=True, flag="--step",
+       writable=("em_learner",), takes_effect="free mode, from the next refit on (sync mode "
+       "refuses: the simulators' phases would no longer match the learner's)",
+       fixed="the simulators' sync-mode phases must stay those of the learner; free mode does "
+       "not use it here"),
     # -- the world --------------------------------------------------------------------------------
     _s("map_file", "", "ASCII map file; empty = the shipped FlagWorld", _WORLD_NODES, shared=True,
-       flag="--map"),
+       flag="--map", fixed=_WORLD_FIXED),
     _s("slip", 0.1, "probability of a perpendicular move (half to each side)", _WORLD_NODES,
-       low=0.0, high=1.0, shared=True),
-    _s("gamma", 0.99, "discount factor", _WORLD_NODES, low=0.0, high=0.9999, shared=True),
+       low=0.0, high=1.0, shared=True, fixed=_WORLD_FIXED),
+    _s("gamma", 0.99, "discount factor", _WORLD_NODES, low=0.0, high=0.9999, shared=True,
+       fixed=_WORLD_FIXED),
     _s("value_tol", 1e-10, "value-iteration tolerance for the mentor's policy (and the "
-       "learner's evaluation)", ("em_learner", "mentor_sim"), low=1e-15, high=1.0, shared=True),
+       "learner's evaluation)", ("em_learner", "mentor_sim"), low=1e-15, high=1.0, shared=True,
+       fixed=_WORLD_FIXED),
     # -- the observer's exploration (the learner evaluates the observer's policy with it) ---------
     _s("epsilon_start", 1.0, "epsilon at the observer's first step",
-       ("em_learner", "observer_agent"), low=0.0, high=1.0, shared=True),
+       ("em_learner", "observer_agent"), low=0.0, high=1.0, shared=True,
+       writable=("em_learner", "observer_agent"), takes_effect=_EPSILON),
     _s("epsilon_end", 0.05, "the floor epsilon decays to", ("em_learner", "observer_agent"),
-       low=0.0, high=1.0, shared=True),
+       low=0.0, high=1.0, shared=True, writable=("em_learner", "observer_agent"),
+       takes_effect=_EPSILON),
     _s("epsilon_half_life", 1000.0, "observer steps over which epsilon halves",
-       ("em_learner", "observer_agent"), low=1e-6, shared=True),
+       ("em_learner", "observer_agent"), low=1e-6, shared=True,
+       writable=("em_learner", "observer_agent"), takes_effect=_EPSILON),
     # -- the simulators' pacing -------------------------------------------------------------------
     _s("t_max", 5000, "steps to simulate, then idle (0 = no limit)", SIMULATORS, low=0),
-    _s("rate", 500.0, "steps per second in free mode", SIMULATORS, low=0.01, high=1e6),
+    _s("rate", 500.0, "steps per second in free mode", SIMULATORS, low=0.01, high=1e6,
+       writable=SIMULATORS, takes_effect="free mode, from the next step (sync mode refuses: "
+       "the learner's estimates pace it)"),
     _s("min_subscribers", 1, "publish nothing until this many subscribers match the node's "
-       "output (mentor/state, observer/experience, learner/diagnostics), so none misses the "
-       "start", RUN_NODES, low=0, high=1000),
+       "stream (mentor/state, observer/experience: the learner, a recorder), so none misses the "
+       "start", SIMULATORS, low=0, high=1000),
     _s("wait_for_learner", True, "free mode: start once the learner's first estimate arrives "
        "(sync mode always waits for it)", SIMULATORS),
     _s("resend_after", 5.0, "sync mode: seconds without the learner's next estimate after a "
        "phase, then the phase's last message is sent again (it may have been lost); 0 = never",
        SIMULATORS, low=0.0, high=3600.0),
     # -- the learner ------------------------------------------------------------------------------
+    _s("min_subscribers", 0, "publish the first estimate once this many subscribers match "
+       "learner/diagnostics (a recorder, a monitor), so none misses the first fit's status; "
+       "0 = at once (learner/policy is latched: late subscribers get it anyway)",
+       ("em_learner",), low=0, high=1000),
     _s("model", "unfactored", "unfactored: tau over full states; factored: tau over locations "
-       "with the flags' deterministic CPT", ("em_learner",), choices=MODELS),
-    _s("n_states", 0, "number of states; 0 = from map_file", ("em_learner",), low=0),
-    _s("n_actions", 4, "number of actions", ("em_learner",), low=1, high=1024),
+       "with the flags' deterministic CPT", ("em_learner",), choices=MODELS, fixed=_MODEL_FIXED),
+    _s("n_states", 0, "number of states; 0 = from map_file", ("em_learner",), low=0,
+       fixed=_MODEL_FIXED),
+    _s("n_actions", 4, "number of actions", ("em_learner",), low=1, high=1024,
+       fixed=_MODEL_FIXED),
     _s("factoring_file", "", "factored model: JSON of LocationFactoring.to_dict; empty = "
-       "derived from map_file", ("em_learner",)),
+       "derived from map_file", ("em_learner",), fixed=_MODEL_FIXED),
     _s("em_n_iter", 200, "at most this many EM iterations per fit", ("em_learner",), low=1,
-       high=1_000_000, flag="--n-iter"),
+       high=1_000_000, flag="--n-iter", fixed=_EM_FIXED),
     _s("em_tol", 1e-6, "EM stops when the objective per transition improves by less than this",
-       ("em_learner",), low=0.0, high=1.0, flag="--tol"),
+       ("em_learner",), low=0.0, high=1.0, flag="--tol", fixed=_EM_FIXED),
     _s("tau_prior", 1e-3, "Dirichlet pseudo-count per outcome of tau", ("em_learner",), low=0.0,
-       high=1e6),
+       high=1e6, fixed=_EM_FIXED),
     _s("pi_prior", 1e-2, "Dirichlet pseudo-count per action of pi^m", ("em_learner",), low=0.0,
-       high=1e6),
+       high=1e6, fixed=_EM_FIXED),
     _s("em_init", "random", "random or prior initialisation of each fit", ("em_learner",),
-       choices=("random", "prior")),
+       choices=("random", "prior"), fixed=_EM_FIXED),
     _s("dynamics_every", 0, "publish learner/dynamics every this many fits too (0 = only at "
-       "shutdown; unfactored it is S x A x S doubles)", ("em_learner",), low=0),
+       "shutdown; unfactored it is S x A x S doubles)", ("em_learner",), low=0,
+       writable=("em_learner",), takes_effect="from the next fit on"),
     _s("evaluate", False, "report errors against the true world (map_file, slip, gamma) and the "
-       "observer's epsilon schedule", ("em_learner",)),
+       "observer's epsilon schedule", ("em_learner",), writable=("em_learner",),
+       takes_effect="from the next fit on (turning it on builds the true world first and is "
+       "refused if it does not match the learner's sizes)"),
     _s("max_step_jump", 100_000, "a stream's step counter is believed this many steps ahead of "
        "its last step (of 0 before its first message) at most: a bigger jump is rejected "
        "(`step_jump`) and never adopted, so one forged step cannot push a stream out of reach",
@@ -297,12 +345,18 @@ def params_yaml() -> str:
     One wildcard block matches a node in any namespace and under any name, and ``-p`` (a
     wildcard too, applied after parameter files) overrides it. The system's nodes share no
     parameter name with two meanings, so one block serves them all (the replayer, whose
-    ``rate``, ``depth`` and ``min_subscribers`` mean other things, is not part of a run)."""
+    ``rate``, ``depth`` and ``min_subscribers`` mean other things, is not part of a run); a
+    name whose default differs between them (:func:`per_node_defaults`) is left to each node's
+    own default, and a comment says so: in the block it would be one node's value for all."""
     lines = ["# Parameters of the imitation_ros nodes, generated from imitation_ros/settings.py",
              "# (ros2 run imitation_ros NODE --ros-args --params-file config/imitation.yaml).",
              "# `/**` matches every node in any namespace; `-p name:=value` overrides it.",
              "/**:", "  ros__parameters:"]
-    written: set[str] = set()
+    split = per_node_defaults()
+    for name, defaults in split.items():
+        lines.append(f"    # {name}: each node's own default ("
+                     + ", ".join(f"{node} {value!r}" for node, value in defaults.items()) + ")")
+    written: set[str] = set(split)
     for node in ("run", *SYSTEM_NODES):
         block = [s for s in SETTINGS if s.name not in written and
                  (s.shared if node == "run" else node in s.nodes)]
@@ -311,6 +365,17 @@ def params_yaml() -> str:
             lines += [_yaml_line(s) for s in block]
             written.update(s.name for s in block)
     return "\n".join(lines) + "\n"
+
+
+def per_node_defaults() -> dict[str, dict[str, object]]:
+    """The settings whose default differs between the nodes of a run: name -> {node: default}."""
+    split = {}
+    for name in dict.fromkeys(s.name for s in SETTINGS):
+        defaults = {node: _BY_NODE[node, name].ros_default for node in SYSTEM_NODES
+                    if (node, name) in _BY_NODE}
+        if len({json.dumps(value) for value in defaults.values()}) > 1:
+            split[name] = defaults
+    return split
 
 
 def _yaml_line(setting: Setting) -> str:
@@ -328,11 +393,24 @@ def _yaml_line(setting: Setting) -> str:
 
 def markdown_table(nodes=NODES) -> str:
     """The parameters of ``nodes`` as a Markdown table (docs/ros.md holds this)."""
-    rows = ["| parameter | nodes | type | default | allowed | meaning |",
-            "|---|---|---|---|---|---|"]
+    rows = ["| parameter | nodes | type | default | allowed | meaning | while running |",
+            "|---|---|---|---|---|---|---|"]
     for s in SETTINGS:
         used = [n for n in s.nodes if n in nodes]
         if used:
             rows.append(f"| `{s.name}` | {', '.join(used)} | {s.type.__name__} | "
-                        f"`{s.ros_default!r}` | {s.constraint() or '-'} | {s.help} |")
+                        f"`{s.ros_default!r}` | {s.constraint() or '-'} | {s.help} | "
+                        f"{_run_time_cell(s, used)} |")
     return "\n".join(rows)
+
+
+def _run_time_cell(setting: Setting, nodes: list[str]) -> str:
+    """Where ``setting`` is writable and when a change takes effect, else why it is not (the
+    common reason, FIXED_AT_START, is said once above the table)."""
+    fixed = "read-only" + ("" if setting.fixed == FIXED_AT_START else f": {setting.fixed}")
+    writable = [n for n in nodes if setting.writable_on(n)]
+    if not writable:
+        return fixed
+    cell = f"**writable** on {', '.join(writable)}: {setting.takes_effect}"
+    rest = [n for n in nodes if n not in writable]
+    return cell + (f"; {fixed} on {', '.join(rest)}" if rest else "")

@@ -1,5 +1,7 @@
 """What every imitation_ros node shares: parameters declared from the settings table
-(:mod:`imitation_ros.settings`), the world they describe, and main().
+(:mod:`imitation_ros.settings`), the run-time changes it allows (:func:`accept_changes`), the
+world they describe, the start-up report of what a node waits for (:class:`StartupReport`), and
+main().
 
 Nodes shut down cleanly on SIGINT and SIGTERM: the signal only sets a flag, the spin loop sees it
 within 0.1 s, the node's ``on_shutdown`` runs (the learner publishes its final estimate) and the
@@ -13,13 +15,20 @@ from __future__ import annotations
 import re
 import signal
 import sys
+import time
 import traceback
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Callable
 
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
@@ -36,9 +45,12 @@ from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
 
 
-def descriptor(setting: settings.Setting) -> ParameterDescriptor:
-    """The ROS descriptor of a setting: its help, its range or choices, read-only."""
-    out = ParameterDescriptor(description=setting.help, read_only=True)
+def descriptor(setting: settings.Setting, kind: str) -> ParameterDescriptor:
+    """The ROS descriptor of a setting on a ``kind`` node: its help and whether it may change
+    while the node runs (read-only, and why, unless the table makes it writable there), its
+    range or choices."""
+    out = ParameterDescriptor(description=setting.description(kind),
+                              read_only=not setting.writable_on(kind))
     constraint = setting.constraint()
     if constraint:
         out.additional_constraints = constraint
@@ -60,7 +72,7 @@ def declare(node: Node, kind: str) -> SimpleNamespace:
     values = {}
     for setting in settings.for_node(kind):
         try:
-            node.declare_parameter(setting.name, setting.ros_default, descriptor(setting))
+            node.declare_parameter(setting.name, setting.ros_default, descriptor(setting, kind))
         except InvalidParameterTypeException as exc:
             raise UserError(f"parameter {setting.name!r}: expected "
                             f"{setting.type.__name__}: {exc}") from None
@@ -76,6 +88,86 @@ def declare(node: Node, kind: str) -> SimpleNamespace:
             raise UserError(f"parameter {setting.name!r} must be {setting.constraint()}, "
                             f"got {value!r}") from None
     return SimpleNamespace(**values)
+
+
+def accept_changes(node: Node, kind: str, params: SimpleNamespace,
+                   check: Callable[[str, object], str | None] = lambda name, value: None,
+                   apply: Callable[[dict], None] = lambda changed: None) -> None:
+    """Let the writable settings of a ``kind`` node change while it runs, through the parameter
+    services (``ros2 param set``). rclpy refuses by itself a read-only one, a value of another
+    type or outside a range; this refuses a string not among its choices, a number that is not
+    finite, and whatever ``check(name, value)`` gives a reason for (the node's own rules, e.g.
+    one that only applies in free mode), with that reason. Once a change is made, the values in
+    ``params`` are updated and ``apply({name: value})`` tells the node, which uses them from its
+    next phase on. Parameters outside the table (``use_sim_time``) are left to rclpy."""
+    table = {s.name: s for s in settings.for_node(kind)}
+
+    def refuse(parameters) -> SetParametersResult:
+        for parameter in parameters:
+            setting = table.get(parameter.name)
+            if setting is None:
+                continue
+            try:
+                setting.check(parameter.value)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+            reason = check(parameter.name, parameter.value)
+            if reason:
+                return SetParametersResult(successful=False,
+                                           reason=f"{parameter.name}: {reason}")
+        return SetParametersResult(successful=True)
+
+    def take(parameters) -> None:
+        changed = {p.name: p.value for p in parameters if p.name in table}
+        if changed:
+            for name, value in changed.items():
+                setattr(params, name, value)
+            node.get_logger().info("parameters changed: " + ", ".join(
+                f"{name} = {value!r}" for name, value in changed.items()))
+            apply(changed)
+
+    # (rclpy calls these callbacks for declarations too: they come after them)
+    node.add_on_set_parameters_callback(refuse)
+    node.add_post_set_parameters_callback(take)
+
+
+#: A node still waiting to start says what for after this many seconds...
+WAIT_LOG_FIRST = 2.0
+#: ... and then at most once per this many seconds.
+WAIT_LOG_PERIOD = 10.0
+
+
+def waiting_for_clock(node: Node) -> list[str]:
+    """["/clock ..."] if the node runs on simulated time and no /clock has arrived, else []."""
+    if node.get_parameter("use_sim_time").value and node.get_clock().now().nanoseconds == 0:
+        return ["/clock (use_sim_time is true and nothing has published the time yet; its "
+                "timers wait for it)"]
+    return []
+
+
+class StartupReport:
+    """Logs what a node waits for before its first message, WAIT_LOG_FIRST s after it started
+    and then every WAIT_LOG_PERIOD s, and once what it waited for has come, that it starts.
+    ``waiting_for()`` lists what is missing (empty: the node has started). The check runs on the
+    steady clock: on simulated time without /clock the node's own timers never fire."""
+
+    def __init__(self, node: Node, waiting_for: Callable[[], list[str]]):
+        self.node, self.waiting_for = node, waiting_for
+        self.next_log, self.logged = time.monotonic() + WAIT_LOG_FIRST, False
+        self.timer = node.create_timer(WAIT_LOG_FIRST / 4, self._check,
+                                       clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _check(self) -> None:
+        missing = self.waiting_for()
+        if not missing:
+            if self.logged:
+                self.node.get_logger().info("starting: what it waited for is there")
+            self.timer.cancel()
+            return
+        now = time.monotonic()
+        if now >= self.next_log:
+            self.next_log, self.logged = now + WAIT_LOG_PERIOD, True
+            self.node.get_logger().info("waiting for " + "; and for ".join(missing))
 
 
 def world_mdp(params) -> FlagWorldMDP:

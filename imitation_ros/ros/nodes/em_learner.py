@@ -17,6 +17,15 @@ publisher flooding the topic cannot push another's messages out of a shared queu
 whose rejections or errors grew since the last one is a WARN; a stream rejecting more than
 FLOOD_RATE messages a second is named in it (``flood``), with the publishers DDS lists on its
 topic (rclpy says which publisher sent a message no more than who may have).
+
+At run time (:class:`EMLearner`'s "run-time control" methods): the writable settings
+(``refit_every`` in free mode, the epsilon schedule, ``dynamics_every``, ``evaluate``) change
+through the parameter services from the next fit or phase on, and three std_srvs/Trigger
+services act at once: ``learner/refit`` (free mode), ``learner/save_checkpoint`` and
+``learner/publish_dynamics`` (tau-hat on request, on the latched learner/dynamics). The set-up is
+split in the steps a lifecycle node takes (configure, activate, deactivate, cleanup), which this
+plain node runs at start; :mod:`imitation_ros.ros.nodes.em_learner_managed` is the managed
+(lifecycle) node that a lifecycle manager or ``ros2 lifecycle set`` drives through them.
 """
 
 from __future__ import annotations
@@ -35,6 +44,7 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
+from std_srvs.srv import Trigger
 
 from imitation_ros.config import em_settings, epsilon_schedule
 from imitation_ros.control.mentor import Mentor
@@ -45,7 +55,15 @@ from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.session import LearnerSession
 from imitation_ros.ros import contract
 from imitation_ros.ros.nodes.simulator import WAIT_PERIOD, LogThrottle
-from imitation_ros.ros.runtime import declare, guarded, run_node, world_mdp
+from imitation_ros.ros.runtime import (
+    StartupReport,
+    accept_changes,
+    declare,
+    guarded,
+    run_node,
+    waiting_for_clock,
+    world_mdp,
+)
 
 #: Rejected messages are logged at most once per this many seconds (the diagnostics count all).
 REJECTION_LOG_PERIOD = 5.0
@@ -127,22 +145,38 @@ def stream_qos(topic: contract.Topic) -> QoSProfile:
                       durability=topic.qos.durability)
 
 
+#: The learner's services (std_srvs/Trigger), relative names as the topics'.
+REFIT_SERVICE = "learner/refit"
+SAVE_CHECKPOINT_SERVICE = "learner/save_checkpoint"
+PUBLISH_DYNAMICS_SERVICE = "learner/publish_dynamics"
+
+
 class EMLearner(Node):
     def __init__(self):
         super().__init__("em_learner")
-        p = self.params = declare(self, "em_learner")
+        self.declare_learner_parameters()
+        self.configure_learning()
+        self.activate_learning()
+
+    # -- the lifecycle's steps (the plain node takes the first two at start) --------------------
+    def declare_learner_parameters(self) -> None:
+        """Declare the parameters (values checked) and accept changes to the writable ones."""
+        self.params = declare(self, "em_learner")
+        self.active, self.configured, self.world = False, False, None
+        #: the evaluation a change of ``evaluate`` to true built (apply_changes installs it)
+        self.next_evaluation: Evaluation | None = None
+        accept_changes(self, "em_learner", self.params, self.refuse_change, self.apply_changes)
+
+    def configure_learning(self) -> None:
+        """Build the learner (resumed from the checkpoint if there is one), its publishers,
+        subscriptions and services. Stream messages are taken once it is active."""
+        p = self.params
         mode = p.mode
-        mdp = world_mdp(p) if (p.evaluate or p.n_states <= 0 or
-                               (p.model == "factored" and not p.factoring_file)) else None
+        mdp = self.world = world_mdp(p) if (p.evaluate or p.n_states <= 0 or (
+            p.model == "factored" and not p.factoring_file)) else None
         n_states = p.n_states if p.n_states > 0 else mdp.n_states
         factoring = self._factoring(mdp) if p.model == "factored" else None
-        evaluation = None
-        if p.evaluate:
-            if mdp.n_states != n_states or p.n_actions != mdp.n_actions:
-                raise UserError(f"evaluate: the map has {mdp.n_states} states x "
-                                f"{mdp.n_actions} actions, the learner {n_states} x "
-                                f"{p.n_actions}")
-            evaluation = Evaluation(mdp, Mentor.solve(mdp, p.value_tol), epsilon_schedule(p))
+        evaluation = self._evaluation(n_states) if p.evaluate else None
         em_options = asdict(em_settings(p))
         try:
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
@@ -168,9 +202,73 @@ class EMLearner(Node):
                                                   contract.encode_experience(*TEMPLATE_VALUES),
                                                   contract.decode_experience),
                                         "observer", self.session.experience)}
-        self.start_timer = self.create_timer(WAIT_PERIOD, self._start)
+        self.triggers = [self.create_service(Trigger, name, callback) for name, callback in (
+            (REFIT_SERVICE, self._on_refit), (SAVE_CHECKPOINT_SERVICE, self._on_save_checkpoint),
+            (PUBLISH_DYNAMICS_SERVICE, self._on_publish_dynamics))]
+        self.start_timer = self.startup = None
+        self.started, self.dropped_inactive, self.configured = False, 0, True
         self.get_logger().info(f"{mode} mode, {p.model} model, {n_states} states, "
                                f"refit every {p.refit_every} mentor steps")
+
+    def activate_learning(self) -> None:
+        """Take stream messages and fit; publish the first estimate (the one before any data,
+        or the one resumed) once the diagnostics' subscribers are there, unless it is out
+        already (sync mode: each estimate releases one phase, so a second would release one
+        too many)."""
+        self.active = True
+        if self.dropped_inactive:
+            self.get_logger().warning(f"active again: {self.dropped_inactive} stream messages "
+                                      "arrived while inactive and were dropped (gaps)")
+            self.dropped_inactive = 0
+        if not self.started:
+            self.start_timer = self.create_timer(WAIT_PERIOD, self._start)
+            self.startup = StartupReport(self, self._waiting_for)
+        else:
+            self._fit_if_due()
+
+    def deactivate_learning(self) -> None:
+        """Pause: stream messages are dropped (counted; the streams see gaps), nothing is fit
+        or published; everything learnt is kept."""
+        self.active = False
+        self._stop_startup()
+
+    def cleanup_learning(self) -> None:
+        """Drop the learner (its counts and estimate) and everything configure made."""
+        self._stop_startup()
+        for subscription in self.streams.values():
+            self.destroy_subscription(subscription)
+        for publisher in (self.policy_pub, self.dynamics_pub, self.diagnostics_pub):
+            self.destroy_publisher(publisher)
+        for service in self.triggers:
+            self.destroy_service(service)
+        del self.session, self.streams, self.triggers
+        self.active = self.configured = False
+
+    def _stop_startup(self) -> None:
+        for timer in (self.start_timer, self.startup and self.startup.timer):
+            if timer is not None:
+                self.destroy_timer(timer)
+        self.start_timer = self.startup = None
+
+    def _waiting_for(self) -> list[str]:
+        """What keeps the first estimate back (empty once it is out)."""
+        if self.started:
+            return []
+        have, need = self.diagnostics_pub.get_subscription_count(), self.params.min_subscribers
+        return waiting_for_clock(self) + ([] if have >= need else [
+            f"{need} subscriber(s) of {self.diagnostics_pub.topic_name}, {have} so far (a "
+            "recorder or a monitor; min_subscribers:=0 starts without them)"])
+
+    def _evaluation(self, n_states: int) -> Evaluation:
+        """The truth to evaluate against: the world of map_file, slip and gamma (built here if
+        the learner did not need it), its mentor and the observer's schedule."""
+        p = self.params
+        mdp = self.world = self.world or world_mdp(p)
+        if mdp.n_states != n_states or p.n_actions != mdp.n_actions:
+            raise UserError(f"evaluate: the map has {mdp.n_states} states x "
+                            f"{mdp.n_actions} actions, the learner {n_states} x "
+                            f"{p.n_actions}")
+        return Evaluation(mdp, Mentor.solve(mdp, p.value_tol), epsilon_schedule(p))
 
     def _publisher(self, topic: contract.Topic):
         return self.create_publisher(topic.msg_type, topic.name, topic.qos)
@@ -180,6 +278,9 @@ class EMLearner(Node):
         rejection counted) and any fit it completes done, under the last-resort guard."""
 
         def on_message(raw: bytes) -> None:
+            if not self.active:
+                self.dropped_inactive += 1
+                return
             try:
                 feed(stream.read(raw))
             except contract.ContractError as exc:
@@ -219,9 +320,10 @@ class EMLearner(Node):
                                    f"{learner.stats.n_mentor} mentor and "
                                    f"{learner.stats.n_observer} observer transitions")
 
-    def _save_checkpoint(self) -> None:
+    def _save_checkpoint(self) -> str | None:
         """Write the checkpoint; a file that cannot be written (disk full, directory gone) is
-        logged and counted (``checkpoint_errors``), and learning goes on."""
+        logged and counted (``checkpoint_errors``), and learning goes on. Returns why it was not
+        written, if it was not."""
         if self.params.checkpoint_path:
             try:
                 save_checkpoint(self.session.learner, self.params.checkpoint_path)
@@ -229,6 +331,8 @@ class EMLearner(Node):
                 self.checkpoint_errors += 1
                 self.get_logger().error(f"checkpoint not written: {exc}",
                                         throttle_duration_sec=REJECTION_LOG_PERIOD)
+                return str(exc)
+        return None
 
     # -- streams -------------------------------------------------------------------------------
     def _start(self) -> None:
@@ -236,22 +340,28 @@ class EMLearner(Node):
         diagnostics' subscribers are there."""
         if self.diagnostics_pub.get_subscription_count() >= self.params.min_subscribers:
             self.start_timer.cancel()
-            self._publish_fit(self.session.values(self.session.target - self.params.refit_every))
+            self.started = True
+            self._publish_fit(self.session.values(self.session.target -
+                                                  self.session.refit_every))
 
     def _fit_if_due(self) -> None:
         while self.session.fit_due():
-            values = self.session.fit()
-            every = self.params.checkpoint_every
-            try:
-                if every > 0 and values["fit"] % every == 0:
-                    self._save_checkpoint()     # first: a fit anyone has seen survives a crash
-            finally:
-                # published whatever became of the checkpoint: the lockstep waits for it
-                self._publish_fit(values)
-            every = self.params.dynamics_every
-            if every > 0 and values["fit"] % every == 0:
-                self.dynamics_pub.publish(contract.encode_dynamics(self.session.dynamics()))
+            self._after_fit(self.session.fit())
         self._warn_rejections()
+
+    def _after_fit(self, values: dict) -> None:
+        """A fit is done: write the checkpoint when due, publish the estimate and its status,
+        and tau-hat when due."""
+        every = self.params.checkpoint_every
+        try:
+            if every > 0 and values["fit"] % every == 0:
+                self._save_checkpoint()     # first: a fit anyone has seen survives a crash
+        finally:
+            # published whatever became of the checkpoint: the lockstep waits for it
+            self._publish_fit(values)
+        every = self.params.dynamics_every
+        if every > 0 and values["fit"] % every == 0:
+            self.dynamics_pub.publish(contract.encode_dynamics(self.session.dynamics()))
 
     def _warn_rejections(self) -> None:
         """Log the rejection counts when they have grown, at most every REJECTION_LOG_PERIOD s."""
@@ -293,6 +403,80 @@ class EMLearner(Node):
         level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
         self.diagnostics_pub.publish(contract.encode_diagnostics(
             self.get_fully_qualified_name(), message, values, level=level, stamp=stamp))
+
+    # -- run-time control: parameters and services ----------------------------------------------
+    def refuse_change(self, name: str, value) -> str | None:
+        """Why a writable parameter may not change now (None: it may). Turning ``evaluate`` on
+        builds the evaluation here, so that a map that does not fit is refused with its reason."""
+        if name == "refit_every" and self.params.mode == "sync":
+            return ("sync mode: the simulators release phases of their own refit_every, which a "
+                    "change here alone would no longer match; restart the run to change it")
+        if name == "evaluate" and value and self.configured and \
+                self.session.evaluation is None:
+            try:
+                self.next_evaluation = self._evaluation(self.session.learner.n_states)
+            except UserError as exc:
+                return str(exc)
+        return None
+
+    def apply_changes(self, changed: dict) -> None:
+        """Use changed parameters from the next fit (refit_every: from the next phase) on; an
+        unconfigured node reads them all when it is configured."""
+        if not self.configured:
+            return
+        session = self.session
+        if "refit_every" in changed:
+            session.refit_every = self.params.refit_every
+        if "evaluate" in changed:
+            if not self.params.evaluate:
+                session.evaluation = None
+            elif self.next_evaluation is not None:
+                session.evaluation, self.next_evaluation = self.next_evaluation, None
+        if session.evaluation is not None:
+            session.evaluation.schedule = epsilon_schedule(self.params)
+
+    def _on_refit(self, request, response):
+        """learner/refit: fit now on everything so far and publish it as any fit (free mode;
+        the schedule of fits stays as it was)."""
+        learner = self.session.learner
+        if not self.active:
+            reason = "inactive: activate the node first"
+        elif self.params.mode == "sync":
+            reason = ("sync mode: fits come at the end of each phase (an extra estimate would "
+                      "release an extra phase of the simulators); free mode refits on request")
+        elif learner.mentor_stream.last_step is None:
+            reason = "no mentor step yet"
+        else:
+            values = self.session.fit()
+            self._after_fit(values)
+            response.success = True
+            response.message = (f"fit {values['fit']} at T={values['T']}: "
+                                f"{values['n_mentor']} mentor and {values['n_observer']} "
+                                f"observer transitions, log-likelihood "
+                                f"{values['log_likelihood']!r}")
+            return response
+        response.success, response.message = False, reason
+        return response
+
+    def _on_save_checkpoint(self, request, response):
+        """learner/save_checkpoint: write the checkpoint now."""
+        path = self.params.checkpoint_path
+        failed = "checkpoint_path is empty (start the node with -p checkpoint_path:=FILE.npz)" \
+            if not path else self._save_checkpoint()
+        response.success = failed is None
+        response.message = failed or f"wrote {path} at fit {self.session.learner.fits}"
+        return response
+
+    def _on_publish_dynamics(self, request, response):
+        """learner/publish_dynamics: tau-hat now on learner/dynamics (latched: subscribe with
+        transient-local durability and the latest arrives at once), inactive too."""
+        tau = self.session.dynamics()
+        self.dynamics_pub.publish(contract.encode_dynamics(tau))
+        response.success = True
+        response.message = (f"published {self.dynamics_pub.topic_name}: fit "
+                            f"{self.session.learner.fits}, "
+                            f"{' x '.join(str(n) for n in tau.shape)}")
+        return response
 
     def on_shutdown(self) -> None:
         """Write the checkpoint, publish the final tau and give subscribers a moment to take it."""

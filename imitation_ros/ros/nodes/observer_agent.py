@@ -1,7 +1,8 @@
 """observer_agent: the observer exploring epsilon-greedy around the latest learner/policy.
 
 Publishes ``observer/experience`` every step (the state reached and the action that led to it)
-and ``observer/pose``. Environment and exploration share ``component_rng(seed, "observer", run)``,
+and ``observer/pose``. The epsilon schedule may change while it runs: the next estimate's epsilon
+comes from the new one. Environment and exploration share ``component_rng(seed, "observer", run)``,
 as in the batch protocol.
 """
 
@@ -46,6 +47,12 @@ class ObserverAgent(SimulatorNode):
 
     def on_policy(self, pi_hat) -> None:
         self.policy.set_estimate(pi_hat, steps_taken=self.t)
+
+    def apply_changes(self, changed: dict) -> None:
+        """A new epsilon schedule applies from the next estimate (the next phase) on."""
+        super().apply_changes(changed)
+        if any(name.startswith("epsilon_") for name in changed):
+            self.policy.schedule = epsilon_schedule(self.params)
 
 
 def main(args=None) -> int:

@@ -11,6 +11,10 @@ its stream topic and the learner's first estimate has arrived (free mode: unless
   message again (a learner that did get it ignores the repeat, counted as ``repeated_step``);
 - ``free``: one step per timer tick at ``rate`` Hz, up to ``t_max`` (0 = no limit).
 
+Until its first message it logs what it waits for (runtime's StartupReport).
+In free mode ``rate`` may change while it runs (``ros2 param set``): from the next step on; sync
+mode refuses it, as the learner's estimates pace the steps there.
+
 learner/policy is read with a reliable KEEP_ALL history (acknowledged once taken), so a publisher
 flooding the topic cannot push the learner's estimate out of a shared queue before it is taken;
 an error escaping the policy callback is logged, counted (``internal_error``) and survived.
@@ -27,7 +31,14 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 
 from imitation_ros.ros import contract
-from imitation_ros.ros.runtime import declare, guarded, world_mdp
+from imitation_ros.ros.runtime import (
+    StartupReport,
+    accept_changes,
+    declare,
+    guarded,
+    waiting_for_clock,
+    world_mdp,
+)
 
 #: How often a waiting simulator checks whether its subscribers have arrived.
 WAIT_PERIOD = 0.02
@@ -79,11 +90,11 @@ class SimulatorNode(Node):
         self.rejection_log = LogThrottle(REJECTION_LOG_PERIOD)
         self.internal_errors = 0
         qos = contract.POLICY.qos
-        self.create_subscription(contract.POLICY.msg_type, contract.POLICY.name,
-                                 guarded(self, self._on_policy_message, self._internal_error),
-                                 QoSProfile(history=HistoryPolicy.KEEP_ALL,
-                                            reliability=qos.reliability,
-                                            durability=qos.durability))
+        self.policy_sub = self.create_subscription(
+            contract.POLICY.msg_type, contract.POLICY.name,
+            guarded(self, self._on_policy_message, self._internal_error),
+            QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=qos.reliability,
+                       durability=qos.durability))
         self.diagnostics = self.create_publisher(self.diagnostics_topic.msg_type,
                                                  self.diagnostics_topic.name,
                                                  self.diagnostics_topic.qos)
@@ -91,6 +102,8 @@ class SimulatorNode(Node):
             self.timer = self.create_timer(1.0 / self.params.rate, self._free_tick)
         else:
             self.timer = self.create_timer(WAIT_PERIOD, self._advance)
+        accept_changes(self, name, self.params, self.refuse_change, self.apply_changes)
+        self.startup = StartupReport(self, self._waiting_for)
 
     # -- subclass interface -------------------------------------------------------------------
     def first_message(self):
@@ -101,6 +114,35 @@ class SimulatorNode(Node):
 
     def on_policy(self, pi_hat) -> None:
         """A new estimate pi_hat [S, A] arrived (the observer acts around it)."""
+
+    def refuse_change(self, name: str, value) -> str | None:
+        """Why a writable parameter may not change now (None: it may)."""
+        if name == "rate" and self.mode == "sync":
+            return "sync mode: the learner's estimates pace the steps, rate applies in free mode"
+        return None
+
+    def apply_changes(self, changed: dict) -> None:
+        """Use changed parameters (``self.params`` has them) from the next step or phase on."""
+        if "rate" in changed and not self.timer.is_canceled():
+            self.destroy_timer(self.timer)
+            self.timer = self.create_timer(1.0 / self.params.rate, self._free_tick)
+
+    def _waiting_for(self) -> list[str]:
+        """What keeps the first message back (empty once it is sent)."""
+        if self.started:
+            return []
+        missing = waiting_for_clock(self)
+        if not self.policies and (self.mode == "sync" or self.params.wait_for_learner):
+            missing.append(f"the learner's first estimate on {self.policy_sub.topic_name} (is "
+                           "em_learner running, in this domain and namespace?"
+                           + (" wait_for_learner:=false starts without it)" if
+                              self.mode == "free" else ")"))
+        have, need = self.stream.get_subscription_count(), self.params.min_subscribers
+        if have < need:
+            missing.append(f"{need} subscriber(s) of {self.stream.topic_name}, {have} so far "
+                           "(the learner, and a recorder if one is expected; min_subscribers "
+                           "sets how many)")
+        return missing
 
     # -- pacing --------------------------------------------------------------------------------
     def _ready(self) -> bool:
