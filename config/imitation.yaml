@@ -3,6 +3,7 @@
 # `/**` matches every node in any namespace; `-p name:=value` overrides it.
 /**:
   ros__parameters:
+    # min_subscribers: each node's own default (em_learner 0, mentor_sim 1, observer_agent 1)
     # every node of a run
     mode: "sync"
     seed: 0
@@ -28,7 +29,6 @@
     discovery_period: 0.5
     drain_timeout: 2.0
     # em_learner
-    min_subscribers: 1
     model: "unfactored"
     n_states: 0
     n_actions: 4

@@ -163,10 +163,7 @@ def test_managed_learner_goes_through_its_lifecycle(nodes, monitor, tmp_path):
     node, executor = monitor
     params = params_file(tmp_path / "params.yaml", free_params(t_max=0, rate=400.0,
                                                                refit_every=100))
-    # (min_subscribers 1: the monitor gets the first status after each configure, whose
-    # publishers are new)
-    nodes.start("em_learner", node_command("em_learner_managed", "--params-file", str(params),
-                                           "-p", "min_subscribers:=1"))
+    nodes.start("em_learner", node_command("em_learner_managed", "--params-file", str(params)))
     alive = nodes.alive
     assert lifecycle_state(executor, node, alive) == State.PRIMARY_STATE_UNCONFIGURED
     for exe in ("mentor_sim", "observer_agent"):
@@ -201,8 +198,10 @@ def test_managed_learner_goes_through_its_lifecycle(nodes, monitor, tmp_path):
     assert transition(executor, node, Transition.TRANSITION_CONFIGURE, alive)
     assert transition(executor, node, Transition.TRANSITION_ACTIVATE, alive)
     assert spin_until(executor, lambda: node.fits, WAIT, alive), nodes.describe()
-    # counts dropped: fits count from 0 again, with what came since the new configure
-    assert node.fits[0]["fit"] == 0 and node.fits[0]["n_mentor"] < node_before["n_mentor"]
+    # counts dropped: fits count from 0 again, with what came since the new configure (the
+    # first status of the new publisher may come before the monitor matched it)
+    first = node.fits[0]
+    assert first["fit"] <= 1 < node_before["fit"] and first["n_mentor"] < node_before["n_mentor"]
 
     node.dynamics = None
     assert transition(executor, node, Transition.TRANSITION_ACTIVE_SHUTDOWN, alive)

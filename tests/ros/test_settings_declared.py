@@ -1,5 +1,6 @@
 """Every node declares exactly its settings of the table, with the table's default, type, range
-(as a ROS descriptor: integer_range / floating_point_range), choices and help; and `-p` values
+(as a ROS descriptor: integer_range / floating_point_range), choices, help and writability
+(read-only unless the table makes it writable on that node, saying why or when); and `-p` values
 outside a range are refused with the setting's words. Each node is built in a process of its own
 (real rclpy, no DDS traffic needed), which prints what it declared."""
 
@@ -64,7 +65,8 @@ def test_declared_parameters_are_the_table(kind, tmp_path):
         setting = table[name]
         if not (kind == "recorder" and name == "bag"):
             assert value == setting.ros_default and type(value) is setting.type, name
-        assert help_text == setting.help and read_only, name
+        assert help_text == setting.description(kind), name
+        assert read_only == (not setting.writable_on(kind)), name
         assert constraint == setting.constraint(), name
         if setting.low is not None and setting.type is int:
             assert int_range == [[setting.low, setting.high, 1]] and not float_range, name

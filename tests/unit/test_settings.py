@@ -21,14 +21,37 @@ def test_shipped_yaml_is_the_generated_one():
 
 
 def test_shipped_yaml_values_equal_the_table():
-    """One wildcard block holds every default of every node of a run, each with one meaning."""
+    """One wildcard block holds every default of every node of a run, each with one meaning,
+    but for the settings whose defaults differ between the nodes (each node keeps its own)."""
     config = yaml.safe_load((REPO / "config/imitation.yaml").read_text())
     assert list(config) == ["/**"]
     values = config["/**"]["ros__parameters"]
+    split = settings.per_node_defaults()
+    assert split == {"min_subscribers": {"em_learner": 0, "mentor_sim": 1, "observer_agent": 1}}
     for node in settings.SYSTEM_NODES:
         for setting in settings.for_node(node):
-            assert values[setting.name] == setting.ros_default, (node, setting.name)
-    assert set(values) == {s.name for n in settings.SYSTEM_NODES for s in settings.for_node(n)}
+            if setting.name not in split:
+                assert values[setting.name] == setting.ros_default, (node, setting.name)
+    assert set(values) == {s.name for n in settings.SYSTEM_NODES for s in settings.for_node(n)
+                           } - set(split)
+
+
+def test_writable_settings_say_when_and_the_others_why_not():
+    """The settings safe to change while running are writable exactly where they apply; every
+    descriptor says which it is."""
+    writable = {(node, s.name) for s in settings.SETTINGS for node in s.nodes
+                if s.writable_on(node)}
+    assert writable == {("em_learner", "refit_every"), ("em_learner", "dynamics_every"),
+                        ("em_learner", "evaluate"), ("mentor_sim", "rate"),
+                        ("observer_agent", "rate"),
+                        *((node, f"epsilon_{part}") for node in ("em_learner", "observer_agent")
+                          for part in ("start", "end", "half_life"))}
+    for s in settings.SETTINGS:
+        assert set(s.writable) <= set(s.nodes), s.name
+        for node in s.nodes:
+            description = s.description(node)
+            assert description.startswith(s.help + " [")
+            assert ("[writable: " if s.writable_on(node) else "[read-only: ") in description
 
 
 def test_dataclass_defaults_are_the_table_defaults():
