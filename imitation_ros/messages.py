@@ -43,6 +43,11 @@ POLICY_MARKERS = "learner/policy_markers"
 #: Every topic of a run (what a recorder records).
 TOPIC_NAMES = (MAP, MENTOR_STATE, MENTOR_POSE, OBSERVER_EXPERIENCE, OBSERVER_POSE, POLICY,
                DYNAMICS, DIAGNOSTICS, MENTOR_DIAGNOSTICS, OBSERVER_DIAGNOSTICS)
+#: The learner's services (std_srvs/Trigger), relative names as the topics'.
+REFIT_SERVICE = "learner/refit"
+SAVE_CHECKPOINT_SERVICE = "learner/save_checkpoint"
+PUBLISH_DYNAMICS_SERVICE = "learner/publish_dynamics"
+SERVICE_NAMES = (REFIT_SERVICE, SAVE_CHECKPOINT_SERVICE, PUBLISH_DYNAMICS_SERVICE)
 
 MENTOR_STATE_LABEL = "step,episode_start,state"
 EXPERIENCE_LABEL = "step,episode_start,state,action"

@@ -23,6 +23,10 @@
     imitation_ros.ros.system and each value valid for its setting.
   * ``ros2 bag info|play BAG`` and ``ros2 topic echo|hz|list [TOPIC]``: the verb, and the topic is
     one of the contract (in any namespace).
+  * ``ros2 param get|describe|set NODE NAME [VALUE]``: NODE one of ours, NAME one of its
+    parameters, VALUE valid and (set) the parameter writable there; ``ros2 service call SERVICE
+    std_srvs/srv/Trigger``: one of the learner's services; ``ros2 lifecycle get|set em_learner
+    [TRANSITION]``: a transition of the lifecycle.
   * ``colcon build|test [--packages-select imitation_ros]`` and ``source install/setup.bash``:
     the verb and the names only.
   * ``python -m benchmarks ...`` (any of this venv's pythons): its ``--help`` runs, every flag is
@@ -51,7 +55,6 @@ import re
 import shlex
 import subprocess
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -61,12 +64,10 @@ from imitation_ros import messages, settings
 from imitation_ros.cli.main import COMMANDS, build_parser
 from imitation_ros.ros import system
 from support import REPO
+from support.doc_pages import PAGES, README, SHELL, blocks, prose, shell_commands
 
-README = REPO / "README.md"
-PAGES = [README, *sorted((REPO / "docs").glob("*.md"))]
 README_MAX_LINES = 210
 TIMEOUT = 60.0
-SHELL = {"sh", "bash", "console"}
 BIN = Path(sys.executable).parent
 PACKAGE = "imitation_ros"
 MARKERS = ("<!-- parameters: begin -->", "<!-- parameters: end -->")
@@ -76,70 +77,6 @@ ROS_VARIABLES = {"ROS_AUTOMATIC_DISCOVERY_RANGE": ("LOCALHOST", "SUBNET", "OFF",
                  "ROS_DOMAIN_ID": None}
 ENV = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
        "ROS_DOMAIN_ID": os.environ.get("ROS_DOMAIN_ID", "63")}
-
-
-# -- reading the pages ---------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Block:
-    page: Path
-    line: int           # of the opening fence, 1-based
-    language: str
-    lines: tuple[str, ...]
-
-
-def blocks(page: Path) -> list[Block]:
-    out, current, start, language = [], None, 0, ""
-    for number, line in enumerate(page.read_text().splitlines(), 1):
-        if line.startswith("```"):
-            if current is None:
-                current, start, language = [], number, line[3:].strip()
-            else:
-                out.append(Block(page, start, language, tuple(current)))
-                current = None
-        elif current is not None:
-            current.append(line)
-    assert current is None, f"{page.name}:{start}: code block never closed"
-    return out
-
-
-def prose(page: Path) -> list[tuple[int, str]]:
-    """The page's lines outside code blocks, numbered."""
-    inside, out = False, []
-    for number, line in enumerate(page.read_text().splitlines(), 1):
-        if line.startswith("```"):
-            inside = not inside
-        elif not inside:
-            out.append((number, line))
-    return out
-
-
-def shell_commands(block: Block) -> list[list[str]]:
-    """The commands of a shell block, each as its words."""
-    lines, joined = [], ""
-    for line in block.lines:
-        if block.language == "console":
-            if not line.startswith("$ "):
-                continue
-            line = line[2:]
-        if line.endswith("\\"):
-            joined += line[:-1] + " "
-            continue
-        lines.append(joined + line)
-        joined = ""
-    commands = []
-    for line in lines:
-        words = shlex.split(line, comments=True)
-        while words and words[-1] == "&":
-            words.pop()
-        command: list[str] = []
-        for word in words + ["&&"]:
-            if word == "&&":
-                if command:
-                    commands.append(command)
-                command = []
-            else:
-                command.append(word)
-    return commands
 
 
 def _collect():
@@ -253,9 +190,14 @@ def is_contract_topic(name: str) -> bool:
     return any(name == topic or name.endswith("/" + topic) for topic in messages.TOPIC_NAMES)
 
 
+#: Executables that run a node of settings.NODES in another form (the managed learner).
+SAME_NODE = {"em_learner_managed": "em_learner"}
+
+
 def check_node(node: str, args: list[str]) -> None:
     scripts = console_scripts()
     assert node in scripts and node != "imitation-ros", f"{node} is not one of our nodes"
+    node = SAME_NODE.get(node, node)
     assert node in settings.NODES, node
     assert not args or args[0] == "--ros-args", f"{node} {shlex.join(args)}: no --ros-args"
     rest = args[1:]
@@ -301,8 +243,41 @@ def check_ros2(args: list[str]) -> None:
         assert rest and rest[0] in ("echo", "hz", "list"), shlex.join(args)
         for topic in rest[1:2]:
             assert is_contract_topic(topic), f"{topic} is not a topic of the contract"
+    elif verb == "param":
+        check_param(rest)
+    elif verb == "service":
+        assert rest[0] == "call" and len(rest) == 3, shlex.join(args)
+        assert any(rest[1].lstrip("/") == name or rest[1].endswith("/" + name)
+                   for name in messages.SERVICE_NAMES), f"{rest[1]}: not a service of ours"
+        assert rest[2] == "std_srvs/srv/Trigger", f"{rest[1]}: a std_srvs/srv/Trigger service"
+    elif verb == "lifecycle":
+        assert rest[0] in ("get", "set", "list", "nodes"), shlex.join(args)
+        if rest[0] != "nodes":
+            assert rest[1].rsplit("/", 1)[-1] == "em_learner", f"{rest[1]}: not a managed node"
+        if rest[0] == "set":
+            assert rest[2] in LIFECYCLE_TRANSITIONS, f"{rest[2]}: not a transition"
     else:
         pytest.fail(f"ros2 {verb}: no rule for it in this test")
+
+
+#: What ``ros2 lifecycle set NODE TRANSITION`` takes.
+LIFECYCLE_TRANSITIONS = ("configure", "activate", "deactivate", "cleanup", "shutdown")
+
+
+def check_param(args: list[str]) -> None:
+    """``ros2 param get|describe NODE NAME`` and ``set NODE NAME VALUE``: NODE (its last name)
+    one of ours, NAME a parameter it declares, VALUE valid for it and the parameter writable."""
+    assert args[0] in ("get", "set", "describe", "list"), f"ros2 param {shlex.join(args)}"
+    node = args[1].rsplit("/", 1)[-1]
+    assert node in settings.NODES, f"{args[1]}: not one of our nodes"
+    if args[0] == "list":
+        return
+    name = args[2]
+    if args[0] == "set":
+        check_value(node, name, args[3])
+        assert settings.get(name, node).writable_on(node), f"{node}: {name} is read-only"
+    else:
+        assert any(s.name == name for s in settings.for_node(node)), f"{node}: no {name}"
 
 
 def check_colcon(args: list[str]) -> None:

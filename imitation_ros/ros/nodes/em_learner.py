@@ -49,6 +49,7 @@ from std_srvs.srv import Trigger
 from imitation_ros.config import em_settings, epsilon_schedule
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros import messages
 from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
@@ -145,12 +146,6 @@ def stream_qos(topic: contract.Topic) -> QoSProfile:
                       durability=topic.qos.durability)
 
 
-#: The learner's services (std_srvs/Trigger), relative names as the topics'.
-REFIT_SERVICE = "learner/refit"
-SAVE_CHECKPOINT_SERVICE = "learner/save_checkpoint"
-PUBLISH_DYNAMICS_SERVICE = "learner/publish_dynamics"
-
-
 class EMLearner(Node):
     def __init__(self):
         super().__init__("em_learner")
@@ -203,8 +198,9 @@ class EMLearner(Node):
                                                   contract.decode_experience),
                                         "observer", self.session.experience)}
         self.triggers = [self.create_service(Trigger, name, callback) for name, callback in (
-            (REFIT_SERVICE, self._on_refit), (SAVE_CHECKPOINT_SERVICE, self._on_save_checkpoint),
-            (PUBLISH_DYNAMICS_SERVICE, self._on_publish_dynamics))]
+            (messages.REFIT_SERVICE, self._on_refit),
+            (messages.SAVE_CHECKPOINT_SERVICE, self._on_save_checkpoint),
+            (messages.PUBLISH_DYNAMICS_SERVICE, self._on_publish_dynamics))]
         self.start_timer = self.startup = None
         self.started, self.dropped_inactive, self.configured = False, 0, True
         self.get_logger().info(f"{mode} mode, {p.model} model, {n_states} states, "
