@@ -97,7 +97,8 @@ def launch(args) -> int:
         bag = bag if bag is not None and bag.is_dir() else None
         if bag is not None:
             (bag / RUN_FILE).write_text(run_config.to_json())
-            (bag / "params.yaml").write_text(params_path.read_text())
+            (bag / "params.yaml").write_text(yaml.safe_dump(replay_parameters(params),
+                                                            sort_keys=False))
     code = 0 if outcome.signal is None else 128 + outcome.signal
     if not outcome.fits:
         print(interruption(run_config, outcome) + (f"\nbag: {bag}" if bag else ""))
@@ -148,6 +149,16 @@ def node_parameters(run_config: RunConfig, bag: Path | None) -> dict:
             params.update(bag=str(bag), run_config=run_config.to_json())
         blocks[f"/{node}"] = {"ros__parameters": params}
     return blocks
+
+
+def replay_parameters(blocks: dict) -> dict:
+    """The run's parameter file as kept with its bag, to run nodes on the bag again: without the
+    start-up waits (``min_subscribers``), which counted who listened to the run (its recorder,
+    this monitor), not who will listen to a replay."""
+    return {node: {"ros__parameters": {name: value for name, value in
+                                       block["ros__parameters"].items()
+                                       if name != "min_subscribers"}}
+            for node, block in blocks.items()}
 
 
 def status_check(t_max: int):

@@ -28,11 +28,12 @@ class NodeProcesses:
         self.directory = directory
         self.procs: dict[str, subprocess.Popen] = {}
 
-    def start(self, name: str, command: list[str], env: dict | None = None) -> subprocess.Popen:
+    def start(self, name: str, command: list[str], env: dict | None = None,
+              cwd: Path | None = None) -> subprocess.Popen:
         out = open(self.directory / f"{name}.out", "w")
         err = open(self.directory / f"{name}.err", "w")
         proc = subprocess.Popen(command, stdout=out, stderr=err, stdin=subprocess.DEVNULL,
-                                env={**os.environ, **(env or {})})
+                                env={**os.environ, **(env or {})}, cwd=cwd)
         out.close()
         err.close()
         self.procs[name] = proc
