@@ -113,7 +113,7 @@ def test_learner_rejects_bad_stream_messages_and_learns_exactly_as_without_them(
     started = time.monotonic()
     nodes.start("em_learner", node_command(
         "em_learner", "-p", "mode:=sync", "-p", "model:=factored", "-p", f"refit_every:={REFIT}",
-        "-p", f"seed:={SEED}"))
+        "-p", f"seed:={SEED}", "-p", "min_subscribers:=1"))       # (the monitor)
     monitor = RunMonitor(context=context)
     source = context_node(context, "bad_source")
     executor.add_node(monitor)

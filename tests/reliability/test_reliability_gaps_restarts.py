@@ -93,7 +93,7 @@ def start_relayed_run(nodes, ros_context, relay: Relay, common, observer_args=()
                                    contract.OBSERVER_EXPERIENCE.name,
                                    lambda m: observed.append(tuple(int(v) for v in m.data)),
                                    contract.OBSERVER_EXPERIENCE.qos)
-    nodes.start("em_learner", node_command("em_learner", *common,
+    nodes.start("em_learner", node_command("em_learner", *common, "-p", "min_subscribers:=1",
                                            "-r", f"mentor/state:={RELAYED}"))
     nodes.start("observer_agent", node_command("observer_agent", *common,
                                                "-p", "min_subscribers:=2", *observer_args))
@@ -160,7 +160,8 @@ def test_a_lost_last_step_of_a_phase_is_sent_again(nodes, ros_context):
 
 def free_learner(checkpoint, *extra):
     return node_command("em_learner", "-p", "mode:=free", "-p", f"refit_every:={REFIT}",
-                        "-p", f"seed:={SEED}", "-p", f"checkpoint_path:={checkpoint}", *extra)
+                        "-p", f"seed:={SEED}", "-p", f"checkpoint_path:={checkpoint}",
+                        "-p", "min_subscribers:=1", *extra)     # (the monitor)
 
 
 def free_mentor(t_max):

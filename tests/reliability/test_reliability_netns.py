@@ -64,7 +64,8 @@ def link():
 def test_simulators_and_learner_on_two_hosts_learn_as_on_one(link, tmp_path):
     config = ProtocolConfig(t_max=T_MAX, seed=8)
     params = params_file(tmp_path / "params.yaml",
-                         RunConfig(config, model="factored", mode="sync").parameters())
+                         {**RunConfig(config, model="factored", mode="sync").parameters(),
+                          "min_subscribers": 1})     # (the learner waits for the monitor)
     logs = {}
 
     def start(host, executable):

@@ -80,7 +80,7 @@ def start_learner(nodes, ros_context, mode, *extra):
     context, executor = ros_context
     nodes.start("em_learner", node_command(
         "em_learner", "-p", f"mode:={mode}", "-p", f"refit_every:={REFIT}", "-p",
-        f"seed:={SEED}", *extra))
+        f"seed:={SEED}", "-p", "min_subscribers:=1", *extra))      # (the monitor)
     monitor = RunMonitor(context=context)
     source = Node("forger", context=context)
     for node in (monitor, source):

@@ -206,7 +206,8 @@ def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, moni
     node, executor = monitor
     run_config = RunConfig(config, model="factored")
     params = params_file(tmp_path / "params.yaml", run_config.parameters())
-    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params)))
+    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params),
+                                           "-p", "min_subscribers:=1"))
     # the learner's first estimate (before any data) tells us it is up
     assert spin_until(executor, lambda: node.fits, 30, nodes.alive), nodes.describe()
     nodes.start("replayer", node_command("replayer", "-p", f"bag:={path}", "-p", "rate:=0.0",

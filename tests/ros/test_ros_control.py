@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import re
 import signal
+import time
 
 import pytest
 from lifecycle_msgs.msg import State, Transition
@@ -207,4 +208,34 @@ def test_managed_learner_goes_through_its_lifecycle(nodes, monitor, tmp_path):
     assert transition(executor, node, Transition.TRANSITION_ACTIVE_SHUTDOWN, alive)
     assert nodes.procs["em_learner"].wait(WAIT) == 0, nodes.describe()
     assert spin_until(executor, lambda: node.dynamics is not None, WAIT)
+    assert set(nodes.stop_all().values()) == {0}, nodes.describe()
+
+
+def wait_for_log(nodes, name: str, text: str, timeout: float = WAIT) -> bool:
+    """Whether ``text`` shows in the stderr of process ``name`` within ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and nodes.procs[name].poll() is None:
+        if text in nodes.stderr(name):
+            return True
+        time.sleep(0.2)
+    return text in nodes.stderr(name)
+
+
+def test_start_up_says_what_it_waits_for(nodes):
+    """A mentor alone says it waits for the learner's estimate and a subscriber of its stream; a
+    learner told to wait for a diagnostics subscriber, on simulated time without /clock, says
+    both; once the learner is there, the mentor says it starts."""
+    nodes.start("mentor_sim", node_command("mentor_sim"))
+    assert wait_for_log(nodes, "mentor_sim", "waiting for the learner's first estimate on "
+                                             "/learner/policy"), nodes.describe()
+    assert "1 subscriber(s) of /mentor/state, 0 so far" in nodes.stderr("mentor_sim")
+    nodes.start("em_learner", node_command("em_learner", "-p", "min_subscribers:=1",
+                                           "-p", "use_sim_time:=true"))
+    assert wait_for_log(nodes, "em_learner", "1 subscriber(s) of /learner/diagnostics, 0 so "
+                                             "far"), nodes.describe()
+    assert "waiting for /clock (use_sim_time is true" in nodes.stderr("em_learner")
+    nodes.stop("em_learner")
+    nodes.start("learner", node_command("em_learner"))
+    assert wait_for_log(nodes, "mentor_sim", "starting: what it waited for is there"), \
+        nodes.describe()
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()

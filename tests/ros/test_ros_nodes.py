@@ -22,7 +22,7 @@ def free_params(t_max=2000, rate=500.0, **changes) -> dict:
 
 def test_free_mode_learns_and_stops_on_sigterm(nodes, monitor, tmp_path):
     node, executor = monitor
-    params = params_file(tmp_path / "params.yaml", free_params())
+    params = params_file(tmp_path / "params.yaml", free_params(min_subscribers=1))
     for exe in ("em_learner", "mentor_sim", "observer_agent"):
         nodes.start(exe, node_command(exe, "--params-file", str(params)))
     assert spin_until(executor, lambda: node.last_T >= 2000, timeout=60, alive=nodes.alive), \
@@ -109,7 +109,8 @@ def test_node_sections_of_several_params_files(nodes, monitor, tmp_path):
                         "observer_agent:\n  ros__parameters: {t_max: 300}\n")
     for exe in ("em_learner", "mentor_sim", "observer_agent"):
         nodes.start(exe, node_command(exe, "--params-file", str(REPO / "config/imitation.yaml"),
-                                      "--params-file", str(override)))
+                                      "--params-file", str(override),
+                                      "-p", "min_subscribers:=1"))   # (the monitor)
     assert spin_until(executor, lambda: node.last_T >= 300, timeout=60, alive=nodes.alive), \
         nodes.describe()
     assert [f["T"] for f in node.fits] == [0, 100, 200, 300]

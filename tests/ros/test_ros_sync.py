@@ -24,7 +24,8 @@ def comparable(metrics) -> dict:
 
 
 def start_run(nodes, tmp_path, run: RunConfig):
-    params = params_file(tmp_path / "params.yaml", run.parameters())
+    # (min_subscribers 1: the learner's first status waits for the monitor)
+    params = params_file(tmp_path / "params.yaml", {**run.parameters(), "min_subscribers": 1})
     for exe in ("em_learner", "mentor_sim", "observer_agent"):
         nodes.start(exe, node_command(exe, "--params-file", str(params)))
 

@@ -92,9 +92,9 @@ def test_command_line_beats_the_shipped_yaml_in_any_namespace(namespace, tmp_pat
     text = (REPO / "config/imitation.yaml").read_text()
     edited.write_text(text.replace("    em_n_iter: 200\n", "    em_n_iter: 77\n"))
     got = declared("em_learner", "--params-file", str(edited), *namespace,
-                   "-p", "model:=factored", "-p", "min_subscribers:=0")
+                   "-p", "model:=factored", "-p", "min_subscribers:=3")
     assert (got["em_n_iter"][0], got["model"][0], got["min_subscribers"][0]) == \
-        (77, "factored", 0)
+        (77, "factored", 3)
     got = declared("mentor_sim", "--params-file", str(REPO / "config/imitation.yaml"),
                    *namespace, "-p", "t_max:=300")
     assert got["t_max"][0] == 300

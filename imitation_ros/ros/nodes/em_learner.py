@@ -46,10 +46,10 @@ from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from std_srvs.srv import Trigger
 
+from imitation_ros import messages
 from imitation_ros.config import em_settings, epsilon_schedule
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.mdp import LocationFactoring
-from imitation_ros import messages
 from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
