@@ -120,3 +120,8 @@ class NodeHealth:
         self.publisher.publish(contract.encode_diagnostics(
             f"{self.prefix}: {task or self.task}", message, values, level=level,
             stamp=self.node.get_clock().now().to_msg(), hardware_id=self.hardware_id))
+
+    def destroy(self) -> None:
+        """Stop reporting (a managed learner's cleanup)."""
+        self.node.destroy_timer(self.timer)
+        self.node.destroy_publisher(self.publisher)
