@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from rclpy.node import Node
 
 from imitation_ros import messages
 from imitation_ros.ros.monitor import RunMonitor, spin_until
@@ -63,6 +64,14 @@ class Command:
             if option == "-r" and value.startswith("__ns:="):
                 return value.partition(":=")[2]
         return "/"
+
+    @property
+    def node_name(self) -> str:
+        """The name of the node it starts (``__node`` remapped, or the executable's)."""
+        for option, value in zip(self.words, self.words[1:]):
+            if option == "-r" and value.startswith("__node:="):
+                return value.partition(":=")[2]
+        return self.node
 
     def argv(self, bag: Path | None) -> list[str]:
         def fill(word: str) -> str:
@@ -184,11 +193,18 @@ def test_recipe_runs_as_written(recipe, nodes, ros_context, request, tmp_path):
         if command.kind == "lifecycle":
             lifecycle(executor, client, command, alive)
     fits_needed = 1 if any(c.node == "mentor_sim" for c in recipe) else 0
+    # a recorder signalled before it runs rclpy (still importing) dies of the signal, and
+    # nothing else says it is up (a recipe of a lone recorder would be done at once): wait for
+    # the graph to have it
+    graph = Node("recipe_graph", context=context)
+    executor.add_node(graph)
+    joining = {command.node_name for command in recipe if command.node == "recorder"}
 
     def done() -> bool:
         return all(m.policy is not None and (not fits_needed or m.fits and m.fits[-1]["fit"] >= 1)
                    for m in monitors.values()) and \
             all(counter.count for counter in markers.values()) and \
+            joining <= set(graph.get_node_names()) and \
             all(nodes.procs[name].poll() is not None for name in ends_alone)
 
     assert spin_until(executor, done, WAIT, alive), \
