@@ -160,7 +160,8 @@ def test_a_flood_on_mentor_state_costs_a_sync_run_no_step(nodes, monitor, tmp_pa
     config = ProtocolConfig(t_max=3 * REFIT, step=REFIT, seed=SEED)
     params = params_file(tmp_path / "params.yaml",
                          RunConfig(config, model="factored", mode="sync").parameters())
-    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params)))
+    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params),
+                                           "-p", "min_subscribers:=1"))   # (the monitor)
     # garbage on the learner's own topic as fast as a publisher can, from before the run starts
     # (bounded: 8 s; each phase takes some 3 s under it, the publishers' retransmission period)
     nodes.start("flooder", flooder(8.0))

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+import rclpy
 
 from imitation_ros import messages
 from imitation_ros.ros.monitor import RunMonitor, spin_until
@@ -168,6 +169,14 @@ def test_recipe_runs_as_written(recipe, nodes, ros_context, request, tmp_path):
             markers[namespace] = _marker_counter(context, namespace)
             executor.add_node(markers[namespace].node)
     client = next(iter(monitors.values()), None)
+    ours = {m.get_name() for m in monitors.values()} | {c.node.get_name()
+                                                         for c in markers.values()}
+    graph = client
+    if graph is None:
+        graph = rclpy.create_node("recipe_graph", context=context)
+        request.addfinalizer(graph.destroy_node)
+    ours.add(graph.get_name())
+    started_nodes = sum(1 for c in recipe if c.kind == "node")
     names, ends_alone = [], set()
     for index, command in enumerate(c for c in recipe if c.kind != "lifecycle"):
         name = f"{index}_{command.node or command.kind}"
@@ -185,8 +194,14 @@ def test_recipe_runs_as_written(recipe, nodes, ros_context, request, tmp_path):
             lifecycle(executor, client, command, alive)
     fits_needed = 1 if any(c.node == "mentor_sim" for c in recipe) else 0
 
+    def joined() -> bool:
+        """Every node the recipe started is in the graph: it runs rclpy and takes SIGINT as a
+        stop (still importing, it would die of it)."""
+        others = [n for n, _ in graph.get_node_names_and_namespaces() if n not in ours]
+        return len(others) >= started_nodes
+
     def done() -> bool:
-        return all(m.policy is not None and (not fits_needed or m.fits and m.fits[-1]["fit"] >= 1)
+        return joined() and all(m.policy is not None and (not fits_needed or m.fits and m.fits[-1]["fit"] >= 1)
                    for m in monitors.values()) and \
             all(counter.count for counter in markers.values()) and \
             all(nodes.procs[name].poll() is not None for name in ends_alone)
