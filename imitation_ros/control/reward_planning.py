@@ -1,0 +1,83 @@
+"""ParamImit+R's planning step: optimal control on the learned model (tau-hat, R-hat), optimistic
+on the mentor's support where the data do not cover it, with pi-hat^m to break ties.
+
+For every pair (s, a) the caller says whether its dynamics are known (enough evidence for its
+row of tau-hat), whether the observer has tried it (so R-hat(s, a) is the reward it received)
+and whether it lies on the mentor's support (s visited by the mentor, a in the greedy set of
+pi-hat^m(.|s)). The planning MDP is
+
+    optimistic  = support and (not tried or not known):  a self-loop paying r_max
+                  (worth r_max / (1 - gamma), the most any policy earns: R-max's device)
+    unknown     = not optimistic and not known:          a self-loop paying 0
+    known       = the rest:                              tau-hat(.|s, a) and R-hat(s, a)
+                  (R-hat = 0 where untried: off the mentor's support rewards are presumed absent)
+
+and the observer acts on its optimal Q: argmax_a Q(s, a), ties broken towards pi-hat^m's greedy
+set and then uniformly. So the observer first walks the mentor's path and tries its actions (they
+promise r_max until tried), and once the path's rewards are known it follows its own plan, which
+also recovers from the states the mentor never shows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from imitation_ros.control.exploration import greedy_sets
+from imitation_ros.control.planning import value_iteration
+
+#: Relative tolerance of "as good as the best" between Q-values.
+Q_TIE_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class PlanningModel:
+    """The planning MDP in the layout :func:`value_iteration` reads."""
+
+    next_states: np.ndarray     # int [S, A, K]
+    probs: np.ndarray           # float [S, A, K]
+    rewards: np.ndarray         # float [S, A]
+    gamma: float
+
+    @property
+    def n_states(self) -> int:
+        return self.rewards.shape[0]
+
+
+def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarray,
+                   known: np.ndarray, tried: np.ndarray, support: np.ndarray, gamma: float,
+                   r_max: float) -> PlanningModel:
+    """The planning MDP of the module docstring from the learned successor lists
+    (``next_states``/``probs`` [S, A, K]), the observed rewards and the three masks [S, A]."""
+    optimistic = support & ~(tried & known)
+    looped = optimistic | ~known
+    n_states = rewards.shape[0]
+    next_states = np.where(looped[:, :, None], np.arange(n_states)[:, None, None], next_states)
+    first = np.zeros(probs.shape[2], dtype=bool)
+    first[0] = True
+    probs = np.where(looped[:, :, None], first.astype(float), probs)
+    planned_rewards = np.where(optimistic, r_max, np.where(looped | ~tried, 0.0, rewards))
+    return PlanningModel(next_states, probs, planned_rewards, gamma)
+
+
+def plan_policy(q: np.ndarray, pi_hat: np.ndarray) -> np.ndarray:
+    """[S, A] uniform over argmax_a Q(s, a), narrowed to pi-hat^m's greedy set where the two
+    meet (the matrix the observer's epsilon-greedy acts around)."""
+    best = q >= q.max(axis=1, keepdims=True) - Q_TIE_RTOL * (1 + np.abs(q).max(axis=1,
+                                                                               keepdims=True))
+    preferred = best & greedy_sets(pi_hat)
+    chosen = np.where(preferred.any(axis=1, keepdims=True), preferred, best)
+    return chosen / chosen.sum(axis=1, keepdims=True)
+
+
+def reward_informed_policy(next_states, probs, rewards, known, tried, support, pi_hat,
+                           gamma: float, r_max: float, tol: float = 1e-8) -> np.ndarray:
+    """[S, A]: ParamImit+R's policy, :func:`plan_policy` of the optimal Q of
+    :func:`planning_model`."""
+    model = planning_model(np.asarray(next_states), np.asarray(probs, dtype=float),
+                           np.asarray(rewards, dtype=float), np.asarray(known, dtype=bool),
+                           np.asarray(tried, dtype=bool), np.asarray(support, dtype=bool),
+                           gamma, r_max)
+    _, q, _ = value_iteration(model, tol=tol)
+    return plan_policy(q, pi_hat)
