@@ -33,7 +33,10 @@
     n_states: 0
     n_actions: 4
     factoring_file: ""
-    em_n_iter: 200
+    observer_policy: "imitate"
+    plan_known: 3.0
+    plan_support: 10
+    em_n_iter: 2000
     em_tol: 1.0e-06
     tau_prior: 0.001
     pi_prior: 0.01

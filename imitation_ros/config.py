@@ -31,6 +31,8 @@ PROTOCOL_PARAMETERS = {
     "value_tol": "value_tol", "epsilon.start": "epsilon_start", "epsilon.end": "epsilon_end",
     "epsilon.half_life": "epsilon_half_life", "em.n_iter": "em_n_iter", "em.tol": "em_tol",
     "em.tau_prior": "tau_prior", "em.pi_prior": "pi_prior", "em.init": "em_init",
+    "plan.policy": "observer_policy", "plan.m_known": "plan_known",
+    "plan.support_visits": "plan_support",
 }
 
 
@@ -71,6 +73,25 @@ class EMSettings:
             settings.get(PROTOCOL_PARAMETERS[f"em.{name}"]).check(value)
 
 
+def plan_settings(params) -> "PlanSettings":
+    """The observer-policy options from the ``observer_policy``/``plan_*`` settings."""
+    return _from_parameters(PlanSettings, "plan", params)
+
+
+@dataclass(frozen=True)
+class PlanSettings:
+    """What the observer acts around (``policy``) and ParamImit+R's options (the keywords of
+    :class:`~imitation_ros.learning.reward_informed.RewardInformedPlanner`)."""
+
+    policy: str = _default("observer_policy")
+    m_known: float = _default("plan_known")
+    support_visits: int = _default("plan_support")
+
+    def __post_init__(self):
+        for name, value in asdict(self).items():
+            settings.get(PROTOCOL_PARAMETERS[f"plan.{name}"]).check(value)
+
+
 @dataclass(frozen=True)
 class ProtocolConfig:
     """Every setting of a run of the batch protocol; ``map_text`` is the map itself, so results
@@ -85,6 +106,7 @@ class ProtocolConfig:
     value_tol: float = _default("value_tol")
     epsilon: EpsilonSchedule = EpsilonSchedule()
     em: EMSettings = EMSettings()
+    plan: PlanSettings = PlanSettings()
 
     def __post_init__(self):
         for path in ("slip", "gamma", "t_max", "step", "seed", "value_tol"):
@@ -116,7 +138,20 @@ class ProtocolConfig:
         data = dict(data)
         data["epsilon"] = EpsilonSchedule(**data.get("epsilon", {}))
         data["em"] = EMSettings(**data.get("em", {}))
+        data["plan"] = PlanSettings(**data.get("plan", {}))
         return cls(**data)
+
+    def with_settings(self, values: dict) -> "ProtocolConfig":
+        """This protocol with some settings changed, by setting name (e.g. ``{"epsilon_end":
+        0.0, "observer_policy": "plan"}``); a UserError names an unknown one."""
+        by_setting = {name: path for path, name in PROTOCOL_PARAMETERS.items()}
+        data = self.to_dict()
+        for name, value in values.items():
+            if name not in by_setting:
+                raise UserError(f"not a protocol setting: {name}")
+            *parent, leaf = by_setting[name].split(".")
+            (data[parent[0]] if parent else data)[leaf] = value
+        return ProtocolConfig.from_dict(data)
 
 
 #: What every run sets beyond its settings: its learner evaluates against the truth the run
@@ -194,7 +229,7 @@ def _nested_deeper(text: str, depth: int) -> bool:
 
 def _run_json_types() -> dict:
     """The JSON type of every field of :meth:`RunConfig.to_json` (objects as dicts)."""
-    protocol: dict = {"map_text": str, "epsilon": {}, "em": {}}
+    protocol: dict = {"map_text": str, "epsilon": {}, "em": {}, "plan": {}}
     for path, name in PROTOCOL_PARAMETERS.items():
         *parent, leaf = path.split(".")
         (protocol[parent[0]] if parent else protocol)[leaf] = settings.get(name).type

@@ -36,6 +36,8 @@ NODES = (*SYSTEM_NODES, "visualizer", "replayer")
 INT_MAX = 2 ** 63 - 1
 MODES = ("sync", "free")
 MODELS = ("unfactored", "factored")
+#: What the observer acts around: pi-hat^m (ParamImit, the paper) or ParamImit+R's plan.
+OBSERVER_POLICIES = ("imitate", "plan")
 
 
 
@@ -148,7 +150,17 @@ SETTINGS: tuple[Setting, ...] = (
     _s("n_actions", 4, "number of actions", ("em_learner",), low=1, high=1024),
     _s("factoring_file", "", "factored model: JSON of LocationFactoring.to_dict; empty = "
        "derived from map_file", ("em_learner",)),
-    _s("em_n_iter", 200, "at most this many EM iterations per fit", ("em_learner",), low=1,
+    _s("observer_policy", "imitate", "what learner/policy carries for the observer to act "
+       "around: imitate = pi-hat^m (ParamImit); plan = ParamImit+R, the optimal policy of the "
+       "learned tau-hat and the observer's own rewards, optimistic on the mentor's untried "
+       "actions (docs/model.md)", ("em_learner",), choices=OBSERVER_POLICIES),
+    _s("plan_known", 3.0, "plan: the evidence (own plus expected mentor transitions) a row of "
+       "tau-hat needs to be planned on; with this many own transitions the row is the "
+       "observer's own counts", ("em_learner",), low=0.0, high=1e9),
+    _s("plan_support", 10, "plan: a state the mentor left this many times is on its support "
+       "(its pi-hat^m actions are optimistic until the observer tried them)", ("em_learner",),
+       low=1),
+    _s("em_n_iter", 2000, "at most this many EM iterations per fit", ("em_learner",), low=1,
        high=1_000_000, flag="--n-iter"),
     _s("em_tol", 1e-6, "EM stops when the objective per transition improves by less than this",
        ("em_learner",), low=0.0, high=1.0, flag="--tol"),

@@ -22,7 +22,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     settings.add_flag(parser, "model", choices=(*settings.MODELS, "both"), default="both")
     add_world_arguments(parser)
     add_batch_arguments(parser, "fig2a")
-    for name in ("epsilon_start", "epsilon_end", "epsilon_half_life", "em_n_iter", "em_tol"):
+    for name in ("epsilon_start", "epsilon_end", "epsilon_half_life", "em_n_iter", "em_tol",
+                 "observer_policy", "plan_known", "plan_support"):
         settings.add_flag(parser, name)
 
 

@@ -12,7 +12,13 @@ from concurrent.futures import ProcessPoolExecutor
 
 from tqdm import tqdm
 
-from imitation_ros.config import MODELS, EMSettings, ProtocolConfig, epsilon_schedule
+from imitation_ros.config import (
+    MODELS,
+    EMSettings,
+    ProtocolConfig,
+    epsilon_schedule,
+    plan_settings,
+)
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.experiments.protocol import ImitationRun
@@ -29,7 +35,7 @@ from imitation_ros.learning.statistics import TransitionCounts
 #: The curves written to results.json (each as mean / lo / hi over runs).
 CURVES = ("pi_error", "pi_error_visited", "tau_error", "tau_error_visited", "reward",
           "mentor_reward", "log_likelihood", "value_start", "value_start_greedy", "epsilon",
-          "fit_seconds", "em_iterations")
+          "fit_seconds", "em_iterations", "converged")
 
 
 def config_from_args(args) -> ProtocolConfig:
@@ -39,7 +45,8 @@ def config_from_args(args) -> ProtocolConfig:
         kwargs["map_text"] = load_map(args.map_file).text
     em = EMSettings(n_iter=args.em_n_iter, tol=args.em_tol)
     return ProtocolConfig(slip=args.slip, t_max=args.t_max, step=args.refit_every,
-                          seed=args.seed, epsilon=epsilon_schedule(args), em=em, **kwargs)
+                          seed=args.seed, epsilon=epsilon_schedule(args), em=em,
+                          plan=plan_settings(args), **kwargs)
 
 
 def main(args) -> int:
@@ -103,6 +110,9 @@ def collect_results(config: ProtocolConfig, mdp, mentor: Mentor,
         for name in CURVES:
             entry[name] = mean_interval([[getattr(p, name) for p in curve]
                                          for curve in model_curves])
+        fits = [p.converged for curve in model_curves for p in curve[1:]]
+        entry["em_fits"] = {"fits": len(fits), "converged": int(sum(fits)),
+                            "converged_share": sum(fits) / len(fits) if fits else 1.0}
         results["models"][model] = entry
     return results
 

@@ -46,15 +46,23 @@ from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.experiments.summary import mean_interval
 from imitation_ros.seeding import component_rng
 
-#: ParamImit's two models (the core's ImitationRun model names).
-PARAMIMIT = {"paramimit": "unfactored", "paramimit_factored": "factored"}
+#: ParamImit and ParamImit+R: method id -> the core's ImitationRun model and the protocol
+#: settings (names of :data:`imitation_ros.settings.SETTINGS`) that differ from the core's
+#: defaults. ParamImit+R explores by its optimism, so its epsilon decays faster and to 0.
+PLAN_SETTINGS = {"observer_policy": "plan", "epsilon_end": 0.0, "epsilon_half_life": 500.0}
+PARAMIMIT: dict[str, tuple[str, dict]] = {
+    "paramimit": ("unfactored", {}),
+    "paramimit_factored": ("factored", {}),
+    "paramimit_r": ("unfactored", PLAN_SETTINGS),
+    "paramimit_r_factored": ("factored", PLAN_SETTINGS),
+}
 #: Methods that watch the mentor and get the ParamImit budget.
 IMITATION = ("bco", "implicit_imitation", *PARAMIMIT)
 #: Every method, in the figure's order (the mentor last, as in the paper).
 METHODS = ("uniform", "epsilon_greedy", "boltzmann", "ieql_plus", "bayes_qs_mom",
            "bayes_qs_mix", "bayes_vpi_mom", "bayes_vpi_mix", "prioritized_sweeping",
            "model_based_bayes", "rmax", "psrl", "bco", "implicit_imitation", "paramimit",
-           "paramimit_factored", "mentor")
+           "paramimit_factored", "paramimit_r", "paramimit_r_factored", "mentor")
 #: The slowest methods go to the pool first (measured; keeps both cores busy to the end).
 SLOWEST_FIRST = ("model_based_bayes", "bayes_vpi_mix", "bayes_qs_mix", "psrl", "rmax",
                  "prioritized_sweeping", "bayes_vpi_mom", "bayes_qs_mom", "implicit_imitation")
@@ -105,10 +113,12 @@ class Fig2bConfig:
         return {"phase1": self.phase1_steps, "phase2": self.phase2_steps,
                 "learning_in_phase2": method != "mentor"}
 
-    def protocol_config(self) -> ProtocolConfig:
-        """The core protocol's settings for ParamImit (its defaults for exploration and EM)."""
-        return ProtocolConfig(map_text=self.map_text, slip=self.slip, gamma=self.gamma,
+    def protocol_config(self, method: str = "paramimit") -> ProtocolConfig:
+        """The core protocol's settings for a ParamImit method (the core's defaults for
+        exploration and EM, with the method's own settings of :data:`PARAMIMIT`)."""
+        base = ProtocolConfig(map_text=self.map_text, slip=self.slip, gamma=self.gamma,
                               t_max=self.imitation_steps, step=self.block, seed=self.seed)
+        return base.with_settings(PARAMIMIT[method][1])
 
 
 def block_rewards(rewards: np.ndarray, gamma: float, block: int) -> tuple[float, float]:
@@ -139,16 +149,18 @@ class _RecordingRun(ImitationRun):
 def run_paramimit(config: Fig2bConfig, method: str, run: int) -> tuple[np.ndarray, dict]:
     """The paper's protocol for ``imitation_steps``, then the frozen observer for phase 2."""
     mdp, mentor = _world(config.map_text, config.slip, config.gamma)
-    protocol = config.protocol_config()
-    imitation = _RecordingRun(protocol, PARAMIMIT[method], run, mdp=mdp, mentor=mentor)
-    for _ in range(protocol.t_max // protocol.step):
-        imitation.phase()
+    protocol = config.protocol_config(method)
+    model = PARAMIMIT[method][0]
+    imitation = _RecordingRun(protocol, model, run, mdp=mdp, mentor=mentor)
+    converged = [imitation.phase().converged for _ in range(protocol.t_max // protocol.step)]
+    imitation.freeze()
     for _ in range(config.phase2_steps):
         imitation.observer_step()
-    hyper = {"model": PARAMIMIT[method], "refit_every": protocol.step,
+    hyper = {"model": model, "refit_every": protocol.step,
              "epsilon": asdict(protocol.epsilon), "em": asdict(protocol.em),
-             "phase2_epsilon": imitation.observer.epsilon}
-    return np.array(imitation.rewards), hyper
+             "plan": asdict(protocol.plan), "phase2_epsilon": imitation.observer.epsilon}
+    return np.array(imitation.rewards), hyper, {"fits": len(converged),
+                                                "converged": int(sum(converged))}
 
 
 def run_baseline(config: Fig2bConfig, method: str, run: int) -> tuple[np.ndarray, dict]:
@@ -176,19 +188,19 @@ def run_baseline(config: Fig2bConfig, method: str, run: int) -> tuple[np.ndarray
         if learning:
             agent.observe(state, action, reward, next_state)
         rewards[t] = reward
-    return rewards, agent.hyperparameters
+    return rewards, agent.hyperparameters, None
 
 
 def run_one(config: Fig2bConfig, method: str, run: int) -> dict:
     """One run of one method: its phase metrics, settings and CPU seconds."""
     started = time.process_time()
     runner = run_paramimit if method in PARAMIMIT else run_baseline
-    rewards, hyper = runner(config, method, run)
+    rewards, hyper, fits = runner(config, method, run)
     split = config.steps(method)["phase1"]
     p1, u1 = block_rewards(rewards[:split], config.gamma, config.block)
     p2, u2 = block_rewards(rewards[split:], config.gamma, config.block)
     return {"method": method, "run": run, "phase1": p1, "phase2": p2, "phase1_undiscounted": u1,
-            "phase2_undiscounted": u2, "hyperparameters": hyper,
+            "phase2_undiscounted": u2, "hyperparameters": hyper, "em_fits": fits,
             "seconds": time.process_time() - started}
 
 
@@ -233,10 +245,57 @@ def run_experiment(config: Fig2bConfig, workers: int = 1, progress: bool = True)
             entry.setdefault("runs", {})[key] = values
         entry["steps"] = config.steps(method)
         entry["hyperparameters"] = runs[0]["hyperparameters"]
+        if runs[0]["em_fits"] is not None:
+            fits = sum(r["em_fits"]["fits"] for r in runs)
+            done = sum(r["em_fits"]["converged"] for r in runs)
+            entry["em_fits"] = {"fits": fits, "converged": done, "converged_share": done / fits}
         seconds = [r["seconds"] for r in runs]
         entry["seconds"] = {"total": float(np.sum(seconds)), "per_run": float(np.mean(seconds))}
         results["methods"][method] = entry
+    results["comparisons"] = {ref: paired_comparisons(results["methods"], ref)
+                              for ref in COMPARED_WITH if ref in results["methods"]}
     return results
+
+
+#: The methods every other one is compared with (paired over the runs, Holm-corrected).
+COMPARED_WITH = ("paramimit", "paramimit_factored", "paramimit_r", "paramimit_r_factored")
+
+
+def holm(p_values) -> np.ndarray:
+    """Holm's step-down adjustment of p-values (controls the family-wise error rate)."""
+    p = np.asarray(p_values, dtype=float)
+    order = np.argsort(p)
+    scaled = (len(p) - np.arange(len(p))) * p[order]
+    adjusted = np.empty_like(p)
+    adjusted[order] = np.minimum(1.0, np.maximum.accumulate(scaled))
+    return adjusted
+
+
+def paired_comparisons(entries: dict, reference: str, alpha: float = 0.05) -> dict:
+    """Each method's phase-2 metric against ``reference``'s, paired by run (run r of every
+    method has the same seeded streams): mean difference (method - reference), its 95%
+    interval, the two-sided paired t-test's p-value and Holm's adjustment over the family."""
+    from scipy import stats
+
+    base = np.asarray(entries[reference]["runs"]["phase2"])
+    others = [m for m in entries if m != reference]
+    out, p_values = {}, []
+    for method in others:
+        diff = np.asarray(entries[method]["runs"]["phase2"]) - base
+        if len(diff) > 1 and np.ptp(diff) > 0:
+            p = float(stats.ttest_rel(np.asarray(entries[method]["runs"]["phase2"]), base).pvalue)
+        else:
+            p = 1.0 if len(diff) < 2 or not np.any(diff) else 0.0
+        interval = mean_interval(diff)
+        out[method] = {"difference": interval["mean"][0], "lo": interval["lo"][0],
+                       "hi": interval["hi"][0], "p": p}
+        p_values.append(p)
+    for method, adjusted in zip(others, holm(p_values) if p_values else []):
+        verdict = "same" if adjusted >= alpha else (
+            "better" if out[method]["difference"] > 0 else "worse")
+        out[method].update(p_holm=float(adjusted), verdict=verdict)
+    return {"test": "paired t-test over runs, two-sided, Holm-corrected", "alpha": alpha,
+            "methods": out}
 
 
 # -- command line ---------------------------------------------------------------------------
@@ -262,18 +321,34 @@ def main(args) -> int:
 
 
 def summary_table(results: dict) -> str:
-    """A Markdown table: both phases, discounted and undiscounted, and seconds per run."""
-    lines = ["| method | steps (phase 1 + 2) | phase 2, discounted / 200 steps [95% CI] | "
-             "phase 1, discounted | phase 2, undiscounted | s / run |",
-             "|---|---|---|---|---|---|"]
+    """A Markdown table: both phases, the paired tests against ParamImit (factored and not),
+    the share of EM fits that converged and CPU seconds per run."""
+    refs = [r for r in ("paramimit", "paramimit_factored") if r in results.get("comparisons", {})]
+    lines = ["| method | steps, phase 1 + 2 | phase 2, discounted / 200 steps [95% CI] | "
+             "phase 1, discounted | phase 2, undiscounted | " +
+             "".join(f"vs `{r}`: difference, Holm p | " for r in refs) +
+             "EM fits converged | CPU s / run |",
+             "|---|---|---:|---:|---:|" + "---|" * len(refs) + "---:|---:|"]
     for method, e in results["methods"].items():
         steps = e["steps"]
         frozen = "" if steps["learning_in_phase2"] or method == "mentor" else " (frozen)"
         p2, p1, u2 = e["phase2"], e["phase1"], e["phase2_undiscounted"]
-        lines.append(f"| {method} | {steps['phase1']:,} + {steps['phase2']:,}{frozen} | "
-                     f"{p2['mean']:.3f} [{p2['lo']:.3f}, {p2['hi']:.3f}] | {p1['mean']:.3f} | "
-                     f"{u2['mean']:.2f} | {e['seconds']['per_run']:.1f} |")
+        tests = ""
+        for ref in refs:
+            c = results["comparisons"][ref]["methods"].get(method)
+            tests += "- | " if c is None else \
+                f"{c['difference']:+.2f}, {_p(c['p_holm'])} ({c['verdict']}) | "
+        fits = e.get("em_fits")
+        share = "-" if fits is None else f"{100 * fits['converged_share']:.0f}%"
+        lines.append(f"| `{method}` | {steps['phase1']:,} + {steps['phase2']:,}{frozen} | "
+                     f"**{p2['mean']:.2f}** [{p2['lo']:.2f}, {p2['hi']:.2f}] | "
+                     f"{p1['mean']:.2f} | {u2['mean']:.1f} | {tests}{share} | "
+                     f"{e['seconds']['per_run']:.1f} |")
     return "\n".join(lines)
+
+
+def _p(p: float) -> str:
+    return "p < 0.001" if p < 0.001 else f"p = {p:.3f}"
 
 
 FAMILY_COLOURS = {"model-free": "tab:blue", "bayesian": "tab:purple", "model-based": "tab:green",
@@ -324,9 +399,13 @@ def plot_fig2b(results: dict, path: Path) -> Path:
     ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=8)
     config = results["config"]
     ax.set_ylabel(f"average discounted reward per {config['block']} steps")
+    fits = [e["em_fits"] for e in entries if e.get("em_fits")]
+    share = sum(f["converged"] for f in fits) / max(sum(f["fits"] for f in fits), 1)
+    converged = f"; EM fits converged: {100 * share:.0f}%" if fits else ""
     ax.set_title(f"Fig. 2b on {config.get('map_name', 'FlagWorld')}: phase 2 (bars) after "
                  f"{config['phase1_steps']:,} steps, imitation after "
-                 f"{config['imitation_steps']:,} ({config['runs']} runs, 95% CI)", fontsize=9)
+                 f"{config['imitation_steps']:,} ({config['runs']} runs, 95% CI{converged})",
+                 fontsize=9)
     handles = [Patch(color=c, label=f) for f, c in FAMILY_COLOURS.items()
                if any(family(m) == f for m in methods)]
     handles.append(ax.get_legend_handles_labels()[0][0])

@@ -56,8 +56,12 @@ def plot_fig2a(results: dict, path: Path, title: str | None = None) -> Path:
         ax.legend(fontsize=7)
     runs = results["config"]["runs"]
     map_name = results["config"].get("map_name", "FlagWorld")
+    converged = ", ".join(f"{model} {100 * entry['em_fits']['converged_share']:.0f}%"
+                          for model, entry in results["models"].items() if "em_fits" in entry)
+    policy = results["config"].get("plan", {}).get("policy", "imitate")
     fig.suptitle(title or f"EM imitation learning on {map_name}"
-                 f" ({runs} runs, mean and 95% interval)")
+                 f"{' (ParamImit+R)' if policy == 'plan' else ''}"
+                 f" ({runs} runs, mean and 95% interval; EM fits converged: {converged})")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

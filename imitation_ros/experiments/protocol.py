@@ -11,7 +11,9 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
-from imitation_ros.config import MODELS, ProtocolConfig
+import numpy as np
+
+from imitation_ros.config import MODELS, PlanSettings, ProtocolConfig
 from imitation_ros.control.exploration import ObserverPolicy
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
@@ -19,6 +21,7 @@ from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
 from imitation_ros.learning.evaluation import PhaseMetrics, phase_metrics
 from imitation_ros.learning.learner import ImitationLearner
+from imitation_ros.learning.reward_informed import RewardInformedPlanner
 from imitation_ros.seeding import component_rng
 
 
@@ -41,6 +44,8 @@ class ImitationRun:
         self.learner = ImitationLearner(mdp.n_states, mdp.n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
                                         **asdict(config.em))
+        #: ParamImit+R (``config.plan.policy == "plan"``): the observer acts around its plan
+        self.planner = reward_planner(config.plan, mdp)
         self.t = 0
         self.learner.observe_mentor(0, self.mentor_env.state, episode_start=True)
         self.learner.observe_observer(0, self.observer_env.state, -1, episode_start=True)
@@ -65,7 +70,7 @@ class ImitationRun:
             self.learner.observe_observer(self.t, state, action)
             reward += r
         report = self.learner.fit()
-        self.observer.set_estimate(self.learner.pi_hat, steps_taken=self.t)
+        self.observer.set_estimate(self.behaviour(), steps_taken=self.t)
         return self.metrics(reward, mentor_reward, report.seconds, report.iterations,
                             report.converged)
 
@@ -73,6 +78,19 @@ class ImitationRun:
                 iterations: int = 0, converged: bool = True) -> PhaseMetrics:
         return phase_metrics(self.mdp, self.mentor, self.learner, self.observer, self.t, reward,
                              mentor_reward, fit_seconds, iterations, converged)
+
+    def behaviour(self, explore: bool = True) -> np.ndarray:
+        """[S, A]: what the observer acts around, pi-hat^m or (ParamImit+R) the plan;
+        ``explore`` False: the plan without its optimism."""
+        if self.planner is None:
+            return self.learner.pi_hat
+        return self.planner.policy(self.learner, explore=explore)
+
+    def freeze(self) -> None:
+        """The observer learns no more (Fig. 2b's phase 2): ParamImit+R drops the optimism,
+        which promised only what trying would teach; epsilon stays where it is."""
+        if self.planner is not None:
+            self.observer.set_estimate(self.behaviour(explore=False), steps_taken=self.t)
 
     def run_all(self) -> list[PhaseMetrics]:
         """The metrics at T = 0, step, 2 step, ..., t_max."""
@@ -82,3 +100,12 @@ class ImitationRun:
         return curve
 
 
+
+
+def reward_planner(plan: PlanSettings, mdp: FlagWorldMDP) -> RewardInformedPlanner | None:
+    """ParamImit+R's planner for the ``plan`` settings (None for ParamImit): the observer's
+    rewards are the world's R(s, a), read where it has tried (s, a)."""
+    if plan.policy != "plan":
+        return None
+    return RewardInformedPlanner(mdp.rewards, mdp.gamma, m_known=plan.m_known,
+                                 support_visits=plan.support_visits)

@@ -187,7 +187,7 @@ class ImitationEM:
     """
 
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None = None,
-                 n_iter: int = 200, tol: float = 1e-6, tau_prior: float = 1e-3,
+                 n_iter: int = 2000, tol: float = 1e-6, tau_prior: float = 1e-3,
                  pi_prior: float = 1e-2, init: str = "random", random_state=None):
         if n_iter < 0:
             raise ValueError("n_iter must be >= 0")

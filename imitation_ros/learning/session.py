@@ -27,6 +27,7 @@ from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.learning.checkpoint import restore_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.learner import FitReport, ImitationLearner
+from imitation_ros.learning.reward_informed import RewardInformedPlanner
 from imitation_ros.messages import Experience, MentorState
 from imitation_ros.seeding import component_rng
 
@@ -35,14 +36,15 @@ class LearnerSession:
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None,
                  seed: int, run: int, refit_every: int, mode: str, em_options: dict,
                  evaluation: Evaluation | None = None,
-                 max_step_jump: int = settings.default("max_step_jump")):
+                 max_step_jump: int = settings.default("max_step_jump"),
+                 planner: RewardInformedPlanner | None = None):
         if refit_every < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
         self.learner = ImitationLearner(n_states, n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
                                         max_step_jump=max_step_jump, **em_options)
         self.refit_every, self.sync = refit_every, mode == "sync"
-        self.evaluation = evaluation
+        self.evaluation, self.planner = evaluation, planner
         self.target = refit_every
         #: sync mode: the messages beyond the phase, by stream in arrival order (at most
         #: max_step_jump each), their steps, and whether two of those are consecutive
@@ -161,6 +163,13 @@ class LearnerSession:
             values.update(asdict(metrics))
             values["value_start_mentor"] = self.evaluation.value_start_mentor
         return values
+
+    def policy(self) -> np.ndarray:
+        """[S, A]: what learner/policy carries, pi-hat^m or (with a ``planner``, ParamImit+R)
+        the observer's plan."""
+        if self.planner is None:
+            return self.learner.pi_hat
+        return self.planner.policy(self.learner)
 
     def dynamics(self) -> np.ndarray:
         """The current tau estimate, dense [contexts, actions, outcomes]."""

@@ -36,10 +36,11 @@ from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 
-from imitation_ros.config import em_settings, epsilon_schedule
+from imitation_ros.config import em_settings, epsilon_schedule, plan_settings
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.errors import UserError
+from imitation_ros.experiments.protocol import reward_planner
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.session import LearnerSession
@@ -132,7 +133,7 @@ class EMLearner(Node):
         super().__init__("em_learner")
         p = self.params = declare(self, "em_learner")
         mode = p.mode
-        mdp = world_mdp(p) if (p.evaluate or p.n_states <= 0 or
+        mdp = world_mdp(p) if (p.evaluate or p.n_states <= 0 or p.observer_policy == "plan" or
                                (p.model == "factored" and not p.factoring_file)) else None
         n_states = p.n_states if p.n_states > 0 else mdp.n_states
         factoring = self._factoring(mdp) if p.model == "factored" else None
@@ -147,7 +148,8 @@ class EMLearner(Node):
         try:
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
                                           p.refit_every, mode, em_options, evaluation,
-                                          max_step_jump=p.max_step_jump)
+                                          max_step_jump=p.max_step_jump,
+                                          planner=reward_planner(plan_settings(p), mdp))
         except ValueError as exc:
             raise UserError(str(exc)) from None
         self._restore_checkpoint()
@@ -269,7 +271,7 @@ class EMLearner(Node):
 
     def _publish_fit(self, values: dict) -> None:
         stamp = self.get_clock().now().to_msg()
-        self.policy_pub.publish(contract.encode_policy(self.session.learner.pi_hat))
+        self.policy_pub.publish(contract.encode_policy(self.session.policy()))
         message = f"fit {values['fit']} at T={values['T']}"
         now, rejected, errors = time.monotonic(), self._rejected_by_stream(), \
             self.internal_errors + self.checkpoint_errors
