@@ -1,6 +1,8 @@
 """ParamImit+R: the planning MDP, its policy, what the learner hands it, and the protocol with it.
 """
 
+from dataclasses import asdict
+
 import numpy as np
 import pytest
 
@@ -207,3 +209,37 @@ def test_protocol_settings_by_name():
         ProtocolConfig().with_settings({"nonsense": 1})
     with pytest.raises(UserError, match="observer_policy"):
         ProtocolConfig().with_settings({"observer_policy": "dream"})
+
+
+def test_the_learner_session_publishes_the_plan_the_batch_observer_acts_around():
+    """A sync LearnerSession fed a batch run's streams publishes, after each phase, the policy
+    the batch observer got (the em_learner publishes session.policy() on learner/policy)."""
+    from imitation_ros.experiments.protocol import reward_planner
+    from imitation_ros.learning.session import LearnerSession
+    from imitation_ros.messages import Experience, MentorState
+
+    config = ProtocolConfig(map_text=SMALL_MAP, t_max=300, step=100).with_settings(
+        {"observer_policy": "plan"})
+    run = ImitationRun(config, "unfactored")
+    session = LearnerSession(run.mdp.n_states, run.mdp.n_actions, None, config.seed, 0,
+                             config.step, "sync", asdict(config.em),
+                             planner=reward_planner(config.plan, run.mdp))
+    session.mentor(MentorState(0, True, run.mentor_env.state))
+    session.experience(Experience(0, True, run.observer_env.state, -1))
+    for _ in range(config.t_max // config.step):
+        for _ in range(config.step):
+            run.t += 1
+            state, _ = run.mentor_step()
+            run.learner.observe_mentor(run.t, state)
+            session.mentor(MentorState(run.t, False, state))
+            state, action, _ = run.observer_step()
+            run.learner.observe_observer(run.t, state, action)
+            session.experience(Experience(run.t, False, state, action))
+        run.learner.fit()
+        policy = run.behaviour()
+        run.observer.set_estimate(policy, steps_taken=run.t)
+        assert session.fit_due()
+        session.fit()
+        np.testing.assert_array_equal(session.policy(), policy)
+    plain = LearnerSession(run.mdp.n_states, run.mdp.n_actions, None, 0, 0, 100, "sync", {})
+    np.testing.assert_array_equal(plain.policy(), plain.learner.pi_hat)
