@@ -100,8 +100,6 @@ class ImitationRun:
         return curve
 
 
-
-
 def reward_planner(plan: PlanSettings, mdp: FlagWorldMDP) -> RewardInformedPlanner | None:
     """ParamImit+R's planner for the ``plan`` settings (None for ParamImit): the observer's
     rewards are the world's R(s, a), read where it has tried (s, a)."""

@@ -120,10 +120,13 @@ class Evaluation:
         self.value_start_mentor = float(mentor.values[mdp.start_state])
 
     def metrics(self, learner: ImitationLearner, T: int, observer_steps: int, reward: float,
-                mentor_reward: float, report: FitReport | None) -> PhaseMetrics:
+                mentor_reward: float, report: FitReport | None,
+                behaviour: np.ndarray | None = None) -> PhaseMetrics:
+        """``behaviour``: what the observer acts around (default pi-hat^m)."""
         observer = ObserverPolicy(self.mdp.n_states, self.mdp.n_actions, self.schedule, rng=None)
         if report is not None:
-            observer.set_estimate(learner.pi_hat, steps_taken=observer_steps)
+            observer.set_estimate(learner.pi_hat if behaviour is None else behaviour,
+                                  steps_taken=observer_steps)
             return phase_metrics(self.mdp, self.mentor, learner, observer, T, reward,
                                  mentor_reward, report.seconds, report.iterations,
                                  report.converged)

@@ -40,11 +40,16 @@ class LearnerSession:
                  planner: RewardInformedPlanner | None = None):
         if refit_every < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
+        if planner is not None and planner.rewards.shape != (n_states, n_actions):
+            raise ValueError(f"observer_policy plan: the map has {planner.rewards.shape[0]} "
+                             f"states x {planner.rewards.shape[1]} actions, the learner "
+                             f"{n_states} x {n_actions}")
         self.learner = ImitationLearner(n_states, n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
                                         max_step_jump=max_step_jump, **em_options)
         self.refit_every, self.sync = refit_every, mode == "sync"
         self.evaluation, self.planner = evaluation, planner
+        self._plan: tuple[int, np.ndarray] | None = None
         self.target = refit_every
         #: sync mode: the messages beyond the phase, by stream in arrival order (at most
         #: max_step_jump each), their steps, and whether two of those are consecutive
@@ -159,7 +164,7 @@ class LearnerSession:
         if self.evaluation is not None:
             steps = max(observer.last_step or 0, 0)
             metrics = self.evaluation.metrics(learner, T, steps, self.reward, self.mentor_reward,
-                                              report)
+                                              report, self.policy())
             values.update(asdict(metrics))
             values["value_start_mentor"] = self.evaluation.value_start_mentor
         return values
@@ -169,7 +174,10 @@ class LearnerSession:
         the observer's plan."""
         if self.planner is None:
             return self.learner.pi_hat
-        return self.planner.policy(self.learner)
+        # planned once per fit (the node publishes it and evaluates it)
+        if self._plan is None or self._plan[0] != self.learner.fits:
+            self._plan = (self.learner.fits, self.planner.policy(self.learner))
+        return self._plan[1]
 
     def dynamics(self) -> np.ndarray:
         """The current tau estimate, dense [contexts, actions, outcomes]."""
