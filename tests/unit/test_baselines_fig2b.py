@@ -76,7 +76,12 @@ def test_cli_writes_results_and_figure(tmp_path, capsys):
     assert mentor["phase2"]["mean"] > 0.9 * results["config"]["mentor_value_start"] * (
         1 - results["config"]["gamma"] ** 200)      # the mentor's value per 200 steps, roughly
     assert (out / "fig2b.png").stat().st_size > 10_000
-    assert "| mentor |" in capsys.readouterr().out
+    assert "| `mentor` |" in capsys.readouterr().out
+    assert results["methods"]["paramimit_factored"]["em_fits"]["fits"] == 2 * 4000 // 200
+    assert "em_fits" not in results["methods"]["bco"]
+    compared = results["comparisons"]["paramimit_factored"]["methods"]
+    assert set(compared) == {"bco", "mentor"}
+    assert all(c["p"] <= c["p_holm"] <= 1 for c in compared.values())
 
 
 def test_cli_rejects_bad_input(tmp_path, capsys):
@@ -88,4 +93,4 @@ def test_cli_rejects_bad_input(tmp_path, capsys):
     assert code == 2 and "missing.map" in capsys.readouterr().err
     with pytest.raises(UserError, match="slip"):
         Fig2bConfig(slip=1.5)
-    assert METHODS[-1] == "mentor" and len(METHODS) == 17
+    assert METHODS[-1] == "mentor" and len(METHODS) == 19
