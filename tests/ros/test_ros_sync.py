@@ -29,10 +29,16 @@ def start_run(nodes, tmp_path, run: RunConfig):
         nodes.start(exe, node_command(exe, "--params-file", str(params)))
 
 
-@pytest.mark.parametrize("model,seed", [("unfactored", 3), ("factored", 4)])
-def test_sync_run_equals_batch_protocol(nodes, monitor, tmp_path, model, seed):
+#: ParamImit+R: the em_learner publishes its plan, the observer acts around it
+PLAN = {"observer_policy": "plan", "epsilon_end": 0.0, "epsilon_half_life": 500.0}
+
+
+@pytest.mark.parametrize("model,seed,plan", [("unfactored", 3, {}), ("factored", 4, {}),
+                                             ("factored", 5, PLAN)],
+                         ids=["unfactored", "factored", "factored-paramimit-r"])
+def test_sync_run_equals_batch_protocol(nodes, monitor, tmp_path, model, seed, plan):
     node, executor = monitor
-    config = ProtocolConfig(t_max=T_MAX, seed=seed)
+    config = ProtocolConfig(t_max=T_MAX, seed=seed).with_settings(plan)
     start_run(nodes, tmp_path, RunConfig(config, model=model, mode="sync"))
     finished = spin_until(executor, lambda: node.last_T >= T_MAX, timeout=90, alive=nodes.alive)
     assert finished, f"the run did not reach T={T_MAX}:\n{nodes.describe()}"
@@ -42,8 +48,8 @@ def test_sync_run_equals_batch_protocol(nodes, monitor, tmp_path, model, seed):
     got = [comparable(metrics_from_values(v)) for v in node.fits]
     assert got == expected
     assert spin_until(executor, lambda: node.policy is not None and
-                      np.array_equal(node.policy, batch.learner.pi_hat), timeout=10)
-    assert np.array_equal(node.policy, batch.learner.pi_hat)
+                      np.array_equal(node.policy, batch.behaviour()), timeout=10)
+    assert np.array_equal(node.policy, batch.behaviour())
 
     codes = nodes.stop_all()
     assert codes == {"em_learner": 0, "mentor_sim": 0, "observer_agent": 0}, nodes.describe()
