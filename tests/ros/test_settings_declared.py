@@ -88,7 +88,7 @@ def test_command_line_beats_the_shipped_yaml_in_any_namespace(namespace, tmp_pat
     from support import REPO
     edited = tmp_path / "imitation.yaml"
     text = (REPO / "config/imitation.yaml").read_text()
-    edited.write_text(text.replace("    em_n_iter: 200\n", "    em_n_iter: 77\n"))
+    edited.write_text(text.replace("    em_n_iter: 2000\n", "    em_n_iter: 77\n"))
     got = declared("em_learner", "--params-file", str(edited), *namespace,
                    "-p", "model:=factored", "-p", "min_subscribers:=0")
     assert (got["em_n_iter"][0], got["model"][0], got["min_subscribers"][0]) == \
