@@ -69,8 +69,13 @@ class EMSettings:
     init: str = _default("em_init")
 
     def __post_init__(self):
-        for name, value in asdict(self).items():
-            settings.get(PROTOCOL_PARAMETERS[f"em.{name}"]).check(value)
+        _check_fields(self, "em")
+
+
+def _check_fields(group, prefix: str) -> None:
+    """Check every field of a settings group against its setting (``prefix.field``)."""
+    for name, value in asdict(group).items():
+        settings.get(PROTOCOL_PARAMETERS[f"{prefix}.{name}"]).check(value)
 
 
 def plan_settings(params) -> "PlanSettings":
@@ -88,8 +93,7 @@ class PlanSettings:
     support_visits: int = _default("plan_support")
 
     def __post_init__(self):
-        for name, value in asdict(self).items():
-            settings.get(PROTOCOL_PARAMETERS[f"plan.{name}"]).check(value)
+        _check_fields(self, "plan")
 
 
 @dataclass(frozen=True)

@@ -20,32 +20,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from imitation_ros.control.planning import deterministic_policy, evaluate_policy, q_values
-from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.control.planning import (
+    TabularMDP,
+    deterministic_policy,
+    evaluate_policy,
+    q_values,
+)
 
 #: Policy iteration stops after this many improvements even if ties keep it moving.
 MAX_IMPROVEMENTS = 100
 
 
 @dataclass(frozen=True)
-class TabularModel:
-    """An MDP in the layout of :class:`FlagWorldMDP`, so the core's planning works on it."""
-
-    next_states: np.ndarray     # int [S, A, K]
-    probs: np.ndarray           # float [S, A, K]
-    rewards: np.ndarray         # float [S, A]
-    gamma: float
-
-    @property
-    def n_states(self) -> int:
-        return self.rewards.shape[0]
-
-    @property
-    def n_actions(self) -> int:
-        return self.rewards.shape[1]
-
-    # the same sparse P_pi as the true MDP's (it only reads next_states and probs)
-    policy_matrix = FlagWorldMDP.policy_matrix
+class TabularModel(TabularMDP):
+    """A learned model in the core's tabular layout, solved by policy iteration."""
 
     def solve(self, initial_actions: np.ndarray | None = None):
         """(V, Q) of an optimal policy by policy iteration from ``initial_actions``.

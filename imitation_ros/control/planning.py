@@ -6,11 +6,35 @@ so time and memory grow with S x A x K, never with S x S.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
 from imitation_ros.domain.mdp import FlagWorldMDP, transition_operator
+
+
+@dataclass(frozen=True)
+class TabularMDP:
+    """An MDP in the layout of :class:`FlagWorldMDP` (successor lists), so the functions here
+    work on it: a learned or planning model."""
+
+    next_states: np.ndarray     # int [S, A, K]
+    probs: np.ndarray           # float [S, A, K]
+    rewards: np.ndarray         # float [S, A]
+    gamma: float
+
+    @property
+    def n_states(self) -> int:
+        return self.rewards.shape[0]
+
+    @property
+    def n_actions(self) -> int:
+        return self.rewards.shape[1]
+
+    # the same sparse P_pi as the true MDP's (it only reads next_states and probs)
+    policy_matrix = FlagWorldMDP.policy_matrix
 
 
 def q_values(mdp: FlagWorldMDP, values: np.ndarray,

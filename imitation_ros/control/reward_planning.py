@@ -20,34 +20,18 @@ also recovers from the states the mentor never shows.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from imitation_ros.control.exploration import greedy_sets
-from imitation_ros.control.planning import value_iteration
+from imitation_ros.control.planning import TabularMDP, value_iteration
 
 #: Relative tolerance of "as good as the best" between Q-values.
 Q_TIE_RTOL = 1e-9
 
 
-@dataclass(frozen=True)
-class PlanningModel:
-    """The planning MDP in the layout :func:`value_iteration` reads."""
-
-    next_states: np.ndarray     # int [S, A, K]
-    probs: np.ndarray           # float [S, A, K]
-    rewards: np.ndarray         # float [S, A]
-    gamma: float
-
-    @property
-    def n_states(self) -> int:
-        return self.rewards.shape[0]
-
-
 def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarray,
                    known: np.ndarray, tried: np.ndarray, support: np.ndarray, gamma: float,
-                   r_max: float) -> PlanningModel:
+                   r_max: float) -> TabularMDP:
     """The planning MDP of the module docstring from the learned successor lists
     (``next_states``/``probs`` [S, A, K]), the observed rewards and the three masks [S, A]."""
     optimistic = support & ~(tried & known)
@@ -58,7 +42,7 @@ def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarr
     first[0] = True
     probs = np.where(looped[:, :, None], first.astype(float), probs)
     planned_rewards = np.where(optimistic, r_max, np.where(looped | ~tried, 0.0, rewards))
-    return PlanningModel(next_states, probs, planned_rewards, gamma)
+    return TabularMDP(next_states, probs, planned_rewards, gamma)
 
 
 def plan_policy(q: np.ndarray, pi_hat: np.ndarray) -> np.ndarray:
