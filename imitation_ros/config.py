@@ -21,6 +21,7 @@ from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.domain.gridmap import GridMap, flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
+from imitation_ros.learning.reward_informed import RewardInformedPlanner
 
 MODELS = settings.MODELS
 MODES = settings.MODES
@@ -94,6 +95,14 @@ class PlanSettings:
 
     def __post_init__(self):
         _check_fields(self, "plan")
+
+    def planner(self, mdp: FlagWorldMDP) -> RewardInformedPlanner | None:
+        """ParamImit+R's planner (None for ParamImit): the observer's rewards are the world's
+        R(s, a), read where it has tried (s, a)."""
+        if self.policy != "plan":
+            return None
+        return RewardInformedPlanner(mdp.rewards, mdp.gamma, m_known=self.m_known,
+                                     support_visits=self.support_visits)
 
 
 @dataclass(frozen=True)

@@ -107,7 +107,7 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
         "fit_report": values,
     }
     if recorded.get("fits"):
-        result["recorded"] = compare(recorded, values, learner.pi_hat, session.dynamics())
+        result["recorded"] = compare(recorded, values, session.policy(), session.dynamics())
     return result
 
 
@@ -134,7 +134,7 @@ def session_settings(model: str, config, map_file: Path | None, seed: int | None
                 seed=session_seed(config, seed), run=config.run if config else 0,
                 refit_every=protocol.step, mode=config.mode if config else "free",
                 em_options=asdict(config.protocol.em if config else EMSettings()),
-                evaluation=evaluation)
+                evaluation=evaluation, planner=protocol.plan.planner(mdp))
 
 
 def contract_value(message, cdr, decode, max_bytes: int):

@@ -13,7 +13,7 @@ from dataclasses import asdict
 
 import numpy as np
 
-from imitation_ros.config import MODELS, PlanSettings, ProtocolConfig
+from imitation_ros.config import MODELS, ProtocolConfig
 from imitation_ros.control.exploration import ObserverPolicy
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
@@ -21,7 +21,6 @@ from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
 from imitation_ros.learning.evaluation import PhaseMetrics, phase_metrics
 from imitation_ros.learning.learner import ImitationLearner
-from imitation_ros.learning.reward_informed import RewardInformedPlanner
 from imitation_ros.seeding import component_rng
 
 
@@ -45,7 +44,7 @@ class ImitationRun:
                                         rng=component_rng(seed, "learner", run),
                                         **asdict(config.em))
         #: ParamImit+R (``config.plan.policy == "plan"``): the observer acts around its plan
-        self.planner = reward_planner(config.plan, mdp)
+        self.planner = config.plan.planner(mdp)
         self.t = 0
         self.learner.observe_mentor(0, self.mentor_env.state, episode_start=True)
         self.learner.observe_observer(0, self.observer_env.state, -1, episode_start=True)
@@ -98,12 +97,3 @@ class ImitationRun:
         for _ in range(self.config.t_max // self.config.step):
             curve.append(self.phase())
         return curve
-
-
-def reward_planner(plan: PlanSettings, mdp: FlagWorldMDP) -> RewardInformedPlanner | None:
-    """ParamImit+R's planner for the ``plan`` settings (None for ParamImit): the observer's
-    rewards are the world's R(s, a), read where it has tried (s, a)."""
-    if plan.policy != "plan":
-        return None
-    return RewardInformedPlanner(mdp.rewards, mdp.gamma, m_known=plan.m_known,
-                                 support_visits=plan.support_visits)

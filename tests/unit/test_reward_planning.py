@@ -214,7 +214,6 @@ def test_protocol_settings_by_name():
 def test_the_learner_session_publishes_the_plan_the_batch_observer_acts_around():
     """A sync LearnerSession fed a batch run's streams publishes, after each phase, the policy
     the batch observer got (the em_learner publishes session.policy() on learner/policy)."""
-    from imitation_ros.experiments.protocol import reward_planner
     from imitation_ros.learning.session import LearnerSession
     from imitation_ros.messages import Experience, MentorState
 
@@ -223,7 +222,7 @@ def test_the_learner_session_publishes_the_plan_the_batch_observer_acts_around()
     run = ImitationRun(config, "unfactored")
     session = LearnerSession(run.mdp.n_states, run.mdp.n_actions, None, config.seed, 0,
                              config.step, "sync", asdict(config.em),
-                             planner=reward_planner(config.plan, run.mdp))
+                             planner=config.plan.planner(run.mdp))
     session.mentor(MentorState(0, True, run.mentor_env.state))
     session.experience(Experience(0, True, run.observer_env.state, -1))
     for _ in range(config.t_max // config.step):

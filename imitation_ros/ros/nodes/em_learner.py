@@ -40,7 +40,6 @@ from imitation_ros.config import em_settings, epsilon_schedule, plan_settings
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.errors import UserError
-from imitation_ros.experiments.protocol import reward_planner
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.session import LearnerSession
@@ -149,7 +148,7 @@ class EMLearner(Node):
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
                                           p.refit_every, mode, em_options, evaluation,
                                           max_step_jump=p.max_step_jump,
-                                          planner=reward_planner(plan_settings(p), mdp))
+                                          planner=plan_settings(p).planner(mdp))
         except ValueError as exc:
             raise UserError(str(exc)) from None
         self._restore_checkpoint()
