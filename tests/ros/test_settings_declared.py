@@ -1,5 +1,6 @@
 """Every node declares exactly its settings of the table, with the table's default, type, range
-(as a ROS descriptor: integer_range / floating_point_range), choices and help; and `-p` values
+(as a ROS descriptor: integer_range / floating_point_range), choices, help and writability
+(read-only unless the table makes it writable on that node, saying why or when); and `-p` values
 outside a range are refused with the setting's words. Each node is built in a process of its own
 (real rclpy, no DDS traffic needed), which prints what it declared."""
 
@@ -64,7 +65,8 @@ def test_declared_parameters_are_the_table(kind, tmp_path):
         setting = table[name]
         if not (kind == "recorder" and name == "bag"):
             assert value == setting.ros_default and type(value) is setting.type, name
-        assert help_text == setting.help and read_only, name
+        assert help_text == setting.description(kind), name
+        assert read_only == (not setting.writable_on(kind)), name
         assert constraint == setting.constraint(), name
         if setting.low is not None and setting.type is int:
             assert int_range == [[setting.low, setting.high, 1]] and not float_range, name
@@ -90,9 +92,9 @@ def test_command_line_beats_the_shipped_yaml_in_any_namespace(namespace, tmp_pat
     text = (REPO / "config/imitation.yaml").read_text()
     edited.write_text(text.replace("    em_n_iter: 2000\n", "    em_n_iter: 77\n"))
     got = declared("em_learner", "--params-file", str(edited), *namespace,
-                   "-p", "model:=factored", "-p", "min_subscribers:=0")
+                   "-p", "model:=factored", "-p", "min_subscribers:=3")
     assert (got["em_n_iter"][0], got["model"][0], got["min_subscribers"][0]) == \
-        (77, "factored", 0)
+        (77, "factored", 3)
     got = declared("mentor_sim", "--params-file", str(REPO / "config/imitation.yaml"),
                    *namespace, "-p", "t_max:=300")
     assert got["t_max"][0] == 300
