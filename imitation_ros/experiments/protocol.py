@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import numpy as np
+
 from imitation_ros.config import MODELS, ProtocolConfig
 from imitation_ros.control.exploration import ObserverPolicy
 from imitation_ros.control.mentor import Mentor
@@ -41,6 +43,8 @@ class ImitationRun:
         self.learner = ImitationLearner(mdp.n_states, mdp.n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
                                         **asdict(config.em))
+        #: ParamImit+R (``config.plan.policy == "plan"``): the observer acts around its plan
+        self.planner = config.plan.planner(mdp)
         self.t = 0
         self.learner.observe_mentor(0, self.mentor_env.state, episode_start=True)
         self.learner.observe_observer(0, self.observer_env.state, -1, episode_start=True)
@@ -65,7 +69,7 @@ class ImitationRun:
             self.learner.observe_observer(self.t, state, action)
             reward += r
         report = self.learner.fit()
-        self.observer.set_estimate(self.learner.pi_hat, steps_taken=self.t)
+        self.observer.set_estimate(self.behaviour(), steps_taken=self.t)
         return self.metrics(reward, mentor_reward, report.seconds, report.iterations,
                             report.converged)
 
@@ -74,11 +78,22 @@ class ImitationRun:
         return phase_metrics(self.mdp, self.mentor, self.learner, self.observer, self.t, reward,
                              mentor_reward, fit_seconds, iterations, converged)
 
+    def behaviour(self, explore: bool = True) -> np.ndarray:
+        """[S, A]: what the observer acts around, pi-hat^m or (ParamImit+R) the plan;
+        ``explore`` False: the plan without its optimism."""
+        if self.planner is None:
+            return self.learner.pi_hat
+        return self.planner.policy(self.learner, explore=explore)
+
+    def freeze(self) -> None:
+        """The observer learns no more (Fig. 2b's phase 2): ParamImit+R drops the optimism,
+        which promised only what trying would teach; epsilon stays where it is."""
+        if self.planner is not None:
+            self.observer.set_estimate(self.behaviour(explore=False), steps_taken=self.t)
+
     def run_all(self) -> list[PhaseMetrics]:
         """The metrics at T = 0, step, 2 step, ..., t_max."""
         curve = [self.metrics()]
         for _ in range(self.config.t_max // self.config.step):
             curve.append(self.phase())
         return curve
-
-
