@@ -187,7 +187,7 @@ def refit(reader, config, namespace: str = "", live: bool = True,
         "fit_report": values,
     }
     if recorded.get("fits"):
-        result["recorded"] = compare(recorded, values, learner.pi_hat, session.dynamics())
+        result["recorded"] = compare(recorded, values, session.policy(), session.dynamics())
     return result
 
 
@@ -204,7 +204,8 @@ def session_settings(config, evaluate: bool = True) -> dict:
     return dict(n_states=mdp.n_states, n_actions=mdp.n_actions,
                 factoring=mdp.factoring() if config.model == "factored" else None,
                 seed=protocol.seed, run=config.run, refit_every=protocol.step, mode=config.mode,
-                em_options=asdict(protocol.em), evaluation=evaluation)
+                em_options=asdict(protocol.em), evaluation=evaluation,
+                planner=protocol.plan.planner(mdp))
 
 
 def contract_value(message, cdr, decode, max_bytes: int):
