@@ -21,7 +21,7 @@ from imitation_ros.control.mentor import Mentor
 from imitation_ros.control.planning import evaluate_policy
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.learning.em import ImitationEM
-from imitation_ros.learning.learner import FitReport, ImitationLearner
+from imitation_ros.learning.learner import FitReport, Fitted, ImitationLearner
 
 
 def policy_errors(pi_hat: np.ndarray, pi_true: np.ndarray) -> np.ndarray:
@@ -80,12 +80,12 @@ class PhaseMetrics:
 
 
 
-def phase_metrics(mdp: FlagWorldMDP, mentor: Mentor, learner: ImitationLearner,
+def phase_metrics(mdp: FlagWorldMDP, mentor: Mentor, learner: ImitationLearner | Fitted,
                   observer: ObserverPolicy, T: int, reward: float = 0.0,
                   mentor_reward: float = 0.0, fit_seconds: float = 0.0, iterations: int = 0,
                   converged: bool = True) -> PhaseMetrics:
-    """The metrics of a learner's current estimate against the truth, with ``observer`` acting
-    around it (the ROS em_learner evaluates with this too)."""
+    """The metrics of a learner's current estimate (or of a :class:`Fitted` job's) against the
+    truth, with ``observer`` acting around it (the ROS em_learner evaluates with this too)."""
     model = learner.model
     visited = np.zeros(mdp.n_states, dtype=bool)
     visited[learner.stats.mentor_visited_states()] = True
@@ -119,8 +119,8 @@ class Evaluation:
         self.mdp, self.mentor, self.schedule = mdp, mentor, schedule
         self.value_start_mentor = float(mentor.values[mdp.start_state])
 
-    def metrics(self, learner: ImitationLearner, T: int, observer_steps: int, reward: float,
-                mentor_reward: float, report: FitReport | None) -> PhaseMetrics:
+    def metrics(self, learner: ImitationLearner | Fitted, T: int, observer_steps: int,
+                reward: float, mentor_reward: float, report: FitReport | None) -> PhaseMetrics:
         observer = ObserverPolicy(self.mdp.n_states, self.mdp.n_actions, self.schedule, rng=None)
         if report is not None:
             observer.set_estimate(learner.pi_hat, steps_taken=observer_steps)

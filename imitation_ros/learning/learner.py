@@ -298,12 +298,20 @@ class ImitationLearner:
     # -- estimation ----------------------------------------------------------------------------
     def fit(self) -> FitReport:
         """Refit (tau, pi^m) on everything so far, from a fresh seeded initialisation."""
+        return self.finish_fit(self.start_fit().run())
+
+    def start_fit(self) -> "FitJob":
+        """A refit on everything so far, to run later, anywhere (another thread): a copy of the
+        counts and an estimator seeded from :attr:`rng` now. The learner takes more evidence
+        meanwhile; :meth:`finish_fit` installs what the job gives, in the order started."""
         seed = int(self.rng.integers(2 ** 63 - 1))
-        self.model = self._estimator(random_state=seed).fit(self.stats)
+        return FitJob(self._estimator(random_state=seed), self.stats.copy())
+
+    def finish_fit(self, fitted: "Fitted") -> FitReport:
+        """Make a finished job's estimate the current one."""
+        self.model = fitted.model
         self.fits += 1
-        m = self.model
-        return FitReport(m.n_iter_, m.converged_, m.log_likelihood_, m.objective_,
-                         m.fit_seconds_, self.stats.n_mentor, self.stats.n_observer)
+        return fitted.report()
 
     @property
     def pi_hat(self) -> np.ndarray:
@@ -374,6 +382,36 @@ class ImitationLearner:
             described = "; ".join(f"{k}: checkpoint {saved.get(k)!r}, learner "
                                   f"{current.get(k)!r}" for k in differing)
             raise ValueError(f"written for other settings ({described})")
+
+
+@dataclass(frozen=True)
+class Fitted:
+    """A fitted estimator and the counts it was fitted on: what evaluating a fit reads
+    (``model``, ``stats``, ``pi_hat``, as of an :class:`ImitationLearner` just after it)."""
+
+    model: ImitationEM
+    stats: TransitionCounts
+
+    @property
+    def pi_hat(self) -> np.ndarray:
+        return self.model.pi_
+
+    def report(self) -> FitReport:
+        m = self.model
+        return FitReport(m.n_iter_, m.converged_, m.log_likelihood_, m.objective_,
+                         m.fit_seconds_, self.stats.n_mentor, self.stats.n_observer)
+
+
+@dataclass(frozen=True)
+class FitJob:
+    """One refit's inputs, fixed when it was started (:meth:`ImitationLearner.start_fit`): it
+    shares nothing with the learner, so it may run in another thread."""
+
+    estimator: ImitationEM
+    stats: TransitionCounts
+
+    def run(self) -> Fitted:
+        return Fitted(self.estimator.fit(self.stats), self.stats)
 
 
 def _check_estimate(model: ImitationEM) -> None:

@@ -26,7 +26,7 @@ from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.learning.checkpoint import restore_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
-from imitation_ros.learning.learner import FitReport, ImitationLearner
+from imitation_ros.learning.learner import FitJob, FitReport, Fitted, ImitationLearner
 from imitation_ros.messages import Experience, MentorState
 from imitation_ros.seeding import component_rng
 
@@ -116,9 +116,19 @@ class LearnerSession:
 
     def fit(self) -> dict:
         """Refit now; return the fit's diagnostic values. Then release held messages."""
-        report = self.learner.fit()
-        T = self.target if self.sync else self.learner.mentor_stream.last_step
-        values = self.values(T, report)
+        return self.finish_fit(self.start_fit().run())
+
+    def start_fit(self) -> "PendingFit":
+        """Start the refit that is due: what it fits (a copy of the counts), its seed and the
+        intake's diagnostic values are fixed now, and the session goes on at once (sync mode:
+        the held messages of the next phase are taken). The fit itself is
+        :meth:`PendingFit.run`, which may run in another thread while the session takes more
+        messages; :meth:`finish_fit` installs it. Fits finish in the order they started."""
+        learner = self.learner
+        T = self.target if self.sync else learner.mentor_stream.last_step
+        pending = PendingFit(learner.start_fit(), self._intake_values(T, learner.fits + 1), T,
+                             max(learner.observer_stream.last_step or 0, 0), self.reward,
+                             self.mentor_reward, self.evaluation)
         self.reward = self.mentor_reward = 0.0
         self.target = (T // self.refit_every + 1) * self.refit_every
         if self.sync:
@@ -130,14 +140,30 @@ class LearnerSession:
                 for msg in held:
                     if msg.step <= self.target:
                         feed(msg)
-        return values
+        return pending
+
+    def finish_fit(self, pending: "PendingFit") -> dict:
+        """Make a run :class:`PendingFit`'s estimate the learner's; return its diagnostic
+        values."""
+        self.learner.finish_fit(pending.fitted)
+        return pending.values
 
     def values(self, T: int = 0, report: FitReport | None = None) -> dict:
         """Diagnostic values of the current estimate (``report`` None: before any fit)."""
         learner = self.learner
+        values = self._intake_values(T, learner.fits) | _estimate_values(learner.model, report)
+        if self.evaluation is not None:
+            values |= _metric_values(self.evaluation, learner, T,
+                                     max(learner.observer_stream.last_step or 0, 0),
+                                     self.reward, self.mentor_reward, report)
+        return values
+
+    def _intake_values(self, T: int, fit: int) -> dict:
+        """The diagnostic values of what the streams brought so far."""
+        learner = self.learner
         mentor, observer = learner.mentor_stream, learner.observer_stream
-        values = {
-            "fit": learner.fits, "T": T,
+        return {
+            "fit": fit, "T": T,
             "mentor_step": -1 if mentor.last_step is None else mentor.last_step,
             "observer_step": -1 if observer.last_step is None else observer.last_step,
             "n_mentor": learner.stats.n_mentor, "n_observer": learner.stats.n_observer,
@@ -148,20 +174,47 @@ class LearnerSession:
             "mentor_held": len(self.held["mentor"]), "observer_held": len(self.held["observer"]),
             "rejected": sum(learner.rejected.values()),
             **{f"rejected_{kind}": n for kind, n in sorted(learner.rejected.items())},
-            "em_iterations": 0 if report is None else report.iterations,
-            "converged": True if report is None else report.converged,
-            "log_likelihood": learner.model.log_likelihood_,
-            "objective": learner.model.objective_,
-            "fit_seconds": 0.0 if report is None else report.seconds,
         }
-        if self.evaluation is not None:
-            steps = max(observer.last_step or 0, 0)
-            metrics = self.evaluation.metrics(learner, T, steps, self.reward, self.mentor_reward,
-                                              report)
-            values.update(asdict(metrics))
-            values["value_start_mentor"] = self.evaluation.value_start_mentor
-        return values
 
     def dynamics(self) -> np.ndarray:
         """The current tau estimate, dense [contexts, actions, outcomes]."""
         return self.learner.model.tau_.dense()
+
+
+class PendingFit:
+    """A refit :meth:`LearnerSession.start_fit` started: :meth:`run` fits (and evaluates) on
+    what was fixed then, touching nothing of the session, so it may run in a worker thread;
+    then ``fitted`` and ``values`` (the fit's diagnostic values) are set."""
+
+    def __init__(self, job: FitJob, intake: dict, T: int, observer_steps: int, reward: float,
+                 mentor_reward: float, evaluation: Evaluation | None):
+        self.job, self.intake, self.T, self.observer_steps = job, intake, T, observer_steps
+        self.reward, self.mentor_reward, self.evaluation = reward, mentor_reward, evaluation
+        self.fitted: Fitted | None = None
+        self.values: dict = {}
+
+    def run(self) -> "PendingFit":
+        fitted = self.job.run()
+        report = fitted.report()
+        values = self.intake | _estimate_values(fitted.model, report)
+        if self.evaluation is not None:
+            values |= _metric_values(self.evaluation, fitted, self.T, self.observer_steps,
+                                     self.reward, self.mentor_reward, report)
+        self.fitted, self.values = fitted, values
+        return self
+
+
+def _estimate_values(model, report: FitReport | None) -> dict:
+    return {
+        "em_iterations": 0 if report is None else report.iterations,
+        "converged": True if report is None else report.converged,
+        "log_likelihood": model.log_likelihood_,
+        "objective": model.objective_,
+        "fit_seconds": 0.0 if report is None else report.seconds,
+    }
+
+
+def _metric_values(evaluation: Evaluation, fitted, T: int, observer_steps: int, reward: float,
+                   mentor_reward: float, report: FitReport | None) -> dict:
+    metrics = evaluation.metrics(fitted, T, observer_steps, reward, mentor_reward, report)
+    return asdict(metrics) | {"value_start_mentor": evaluation.value_start_mentor}

@@ -43,6 +43,12 @@ class TransitionCounts:
         self._observer[key] += int(count)
         self._cache.pop("observer", None)
 
+    def copy(self) -> "TransitionCounts":
+        """The counts as they are now, apart from these (O(distinct transitions))."""
+        out = TransitionCounts(self.n_states, self.n_actions)
+        out._mentor, out._observer = self._mentor.copy(), self._observer.copy()
+        return out
+
     def _check_state(self, state: int) -> None:
         if not 0 <= state < self.n_states:
             raise ValueError(f"state {state} out of range [0, {self.n_states})")

@@ -26,6 +26,7 @@ import struct
 import sys
 import time
 import traceback
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from types import SimpleNamespace
@@ -42,7 +43,7 @@ from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
-from imitation_ros.learning.session import LearnerSession
+from imitation_ros.learning.session import LearnerSession, PendingFit
 from imitation_ros.ros import contract
 from imitation_ros.ros.nodes.simulator import WAIT_PERIOD, LogThrottle
 from imitation_ros.ros.runtime import declare, guarded, run_node, world_mdp
@@ -54,6 +55,8 @@ REJECTION_LOG_PERIOD = 5.0
 FINAL_ACK_SECONDS = 5.0
 #: A stream rejecting more messages a second than this (between two statuses) is flooded.
 FLOOD_RATE = 100.0
+#: How often the executor looks whether the fit worker is done, while it runs.
+FIT_POLL_PERIOD = 0.002
 #: CDR's little-endian encapsulation: how every rclpy publisher on this kind of machine writes.
 CDR_LE = b"\x00\x01"
 #: Values of the template messages RawStream checks its offsets with (none 0, all distinct).
@@ -168,6 +171,13 @@ class EMLearner(Node):
                                                   contract.encode_experience(*TEMPLATE_VALUES),
                                                   contract.decode_experience),
                                         "observer", self.session.experience)}
+        # the fits run in a worker thread: the executor takes messages meanwhile (EM's large
+        # array operations release the GIL); one fit at a time, finished in the order started
+        self.fit_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="em_fit")
+        self.fitting: tuple[PendingFit, Future] | None = None
+        poll = guarded(self, lambda _: self._fit_if_due(), self._count_internal_error)
+        self.fit_poll = self.create_timer(FIT_POLL_PERIOD, lambda: poll(None))
+        self.fit_poll.cancel()
         self.start_timer = self.create_timer(WAIT_PERIOD, self._start)
         self.get_logger().info(f"{mode} mode, {p.model} model, {n_states} states, "
                                f"refit every {p.refit_every} mentor steps")
@@ -239,19 +249,34 @@ class EMLearner(Node):
             self._publish_fit(self.session.values(self.session.target - self.params.refit_every))
 
     def _fit_if_due(self) -> None:
-        while self.session.fit_due():
-            values = self.session.fit()
-            every = self.params.checkpoint_every
-            try:
-                if every > 0 and values["fit"] % every == 0:
-                    self._save_checkpoint()     # first: a fit anyone has seen survives a crash
-            finally:
-                # published whatever became of the checkpoint: the lockstep waits for it
-                self._publish_fit(values)
-            every = self.params.dynamics_every
-            if every > 0 and values["fit"] % every == 0:
-                self.dynamics_pub.publish(contract.encode_dynamics(self.session.dynamics()))
+        """Finish the worker's fit if it is done, then start the next one if it is due (after
+        every message, and every FIT_POLL_PERIOD while a fit runs)."""
+        if self.fitting is not None:
+            pending, future = self.fitting
+            if not future.done():
+                return
+            self.fitting = None
+            self.fit_poll.cancel()
+            future.result()         # the worker's error, if any, is this callback's
+            self._fitted(self.session.finish_fit(pending))
+        if self.session.fit_due():
+            pending = self.session.start_fit()
+            self.fitting = (pending, self.fit_worker.submit(pending.run))
+            self.fit_poll.reset()
         self._warn_rejections()
+
+    def _fitted(self, values: dict) -> None:
+        """A fit is in: checkpoint, publish the estimate and its diagnostics (and dynamics)."""
+        every = self.params.checkpoint_every
+        try:
+            if every > 0 and values["fit"] % every == 0:
+                self._save_checkpoint()     # first: a fit anyone has seen survives a crash
+        finally:
+            # published whatever became of the checkpoint: the lockstep waits for it
+            self._publish_fit(values)
+        every = self.params.dynamics_every
+        if every > 0 and values["fit"] % every == 0:
+            self.dynamics_pub.publish(contract.encode_dynamics(self.session.dynamics()))
 
     def _warn_rejections(self) -> None:
         """Log the rejection counts when they have grown, at most every REJECTION_LOG_PERIOD s."""
@@ -295,7 +320,17 @@ class EMLearner(Node):
             self.get_fully_qualified_name(), message, values, level=level, stamp=stamp))
 
     def on_shutdown(self) -> None:
-        """Write the checkpoint, publish the final tau and give subscribers a moment to take it."""
+        """Finish the fit that runs, write the checkpoint, publish the final tau and give
+        subscribers a moment to take it."""
+        try:
+            if self.fitting is not None:
+                pending, future = self.fitting
+                self.fitting = None
+                future.result()
+                self._fitted(self.session.finish_fit(pending))
+        except Exception:       # what the guard catches during the run
+            self.get_logger().error(f"last fit not finished:\n{traceback.format_exc()}")
+        self.fit_worker.shutdown()
         try:
             self._save_checkpoint()
         except Exception:       # what the subscriptions' guard catches during the run
