@@ -16,6 +16,7 @@ row-major; bit i = flag i picked, flags numbered row-major); actions 0..3 = N, E
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -46,7 +47,13 @@ TOPIC_NAMES = (MAP, MENTOR_STATE, MENTOR_POSE, OBSERVER_EXPERIENCE, OBSERVER_POS
 
 MENTOR_STATE_LABEL = "step,episode_start,state"
 EXPERIENCE_LABEL = "step,episode_start,state,action"
+#: learner/policy, dense (what earlier bags hold; still decoded): pi_hat [S, A] row-major.
 POLICY_LABELS = ("states", "actions")
+#: learner/policy, compact (what the learner publishes): a (K + 1) x (A + 1) matrix. Row 0 is
+#: (S, the distribution of every state not listed), row i >= 1 (a state, pi_hat at it), the
+#: states strictly increasing: 8 (K + 1)(A + 1) bytes, K the states whose row differs from the
+#: default (docs/scale.md).
+COMPACT_POLICY_LABELS = ("rows", "state,actions")
 #: How far from 1 a distribution in learner/policy or learner/dynamics may sum (rounding only).
 NORMALISED_TOL = 1e-6
 DYNAMICS_LABELS = ("contexts", "actions", "outcomes")
@@ -138,6 +145,75 @@ def _decode_float_array(msg, labels, what: str, shape=None) -> np.ndarray:
     if shape is not None and tuple(shape) != sizes:
         raise ContractError("bad_layout", f"{what}: shape {sizes}, expected {tuple(shape)}")
     values = np.array(msg.data, dtype=np.float64).reshape(sizes)
+    _check_distributions(values, what)
+    return values
+
+
+@dataclass(frozen=True, eq=False)
+class CompactPolicy:
+    """An [S, A] policy as its listed rows and one row for every other state: ``states``
+    (sorted int64 [K]), ``rows`` ([K, A]: the policy at them) and ``default`` ([A]). What
+    learner/policy carries and its decoder returns; :meth:`dense` is the full array. Two are
+    equal when their parts are, bit for bit."""
+
+    n_states: int
+    default: np.ndarray
+    states: np.ndarray
+    rows: np.ndarray
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, CompactPolicy) and self.n_states == other.n_states and all(
+            np.array_equal(getattr(self, name), getattr(other, name), equal_nan=True)
+            for name in ("default", "states", "rows"))
+
+    __hash__ = None
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.default)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.n_states, self.n_actions
+
+    @classmethod
+    def uniform(cls, n_states: int, n_actions: int) -> "CompactPolicy":
+        return cls(n_states, np.full(n_actions, 1.0 / n_actions), np.zeros(0, dtype=np.int64),
+                   np.zeros((0, n_actions)))
+
+    @classmethod
+    def of(cls, policy) -> "CompactPolicy":
+        """``policy`` itself if compact, else the dense [S, A] array with every row that is
+        not uniform (1/A, bit for bit) listed: the same policy exactly, in O(S x A)."""
+        if isinstance(policy, CompactPolicy):
+            return policy
+        policy = np.asarray(policy, dtype=np.float64)
+        n_states, n_actions = policy.shape
+        default = np.full(n_actions, 1.0 / n_actions)
+        states = np.flatnonzero((policy != default).any(axis=1))
+        return cls(n_states, default, states, policy[states])
+
+    def rows_at(self, states) -> np.ndarray:
+        """The policy's rows [len(states), A] at ``states``."""
+        states = np.asarray(states, dtype=np.int64)
+        out = np.repeat(self.default[None], len(states), axis=0)
+        if len(self.states):
+            at = np.minimum(np.searchsorted(self.states, states), len(self.states) - 1)
+            listed = self.states[at] == states
+            out[listed] = self.rows[at[listed]]
+        return out
+
+    def dense(self) -> np.ndarray:
+        out = np.repeat(self.default[None], self.n_states, axis=0)
+        out[self.states] = self.rows
+        return out
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        """numpy's view of it is the dense array (``np.asarray``, ``np.array_equal``)."""
+        return self.dense() if dtype is None else self.dense().astype(dtype)
+
+
+def _check_distributions(values: np.ndarray, what: str) -> None:
     if not np.all(np.isfinite(values)):
         raise ContractError("not_finite", f"{what}: probabilities must be finite")
     if np.any(values < 0):
@@ -145,11 +221,38 @@ def _decode_float_array(msg, labels, what: str, shape=None) -> np.ndarray:
     if values.size and not np.allclose(values.sum(axis=-1), 1.0, rtol=0.0, atol=NORMALISED_TOL):
         raise ContractError("not_normalised", f"{what}: the distributions over the last axis "
                                               "must sum to 1")
-    return values
 
 
-def decode_policy(msg, shape: tuple[int, int] | None = None) -> np.ndarray:
-    return _decode_float_array(msg, POLICY_LABELS, POLICY, shape)
+def _decode_compact_policy(msg) -> CompactPolicy:
+    n_rows, width = _check_dims(msg, COMPACT_POLICY_LABELS, POLICY)
+    if n_rows < 1 or width < 2:
+        raise ContractError("bad_layout", f"{POLICY}: {n_rows} x {width}: no header row or no "
+                                          "action")
+    values = np.array(msg.data, dtype=np.float64).reshape(n_rows, width)
+    header, states = values[0, 0], values[1:, 0]
+    if not (np.isfinite(header) and header == int(header) and n_rows - 1 <= header <= 2 ** 53):
+        raise ContractError("bad_value", f"{POLICY}: the number of states must be an integer "
+                                         f">= the {n_rows - 1} listed, got {header}")
+    n_states = int(header)
+    if not (np.all(np.isfinite(states)) and np.all(states == np.floor(states)) and
+            np.all(states >= 0) and np.all(states < n_states) and np.all(np.diff(states) > 0)):
+        raise ContractError("bad_value", f"{POLICY}: the listed states must be integers in "
+                                         f"[0, {n_states}), strictly increasing")
+    _check_distributions(values[:, 1:], POLICY)
+    return CompactPolicy(n_states, values[0, 1:], states.astype(np.int64), values[1:, 1:])
+
+
+def decode_policy(msg, shape: tuple[int, int] | None = None) -> CompactPolicy:
+    """learner/policy in either layout (compact, or the dense one of earlier bags), of
+    ``shape`` (S, A) if given."""
+    if [d.label for d in msg.layout.dim] == list(POLICY_LABELS):
+        policy = CompactPolicy.of(_decode_float_array(msg, POLICY_LABELS, POLICY))
+    else:
+        policy = _decode_compact_policy(msg)
+    if shape is not None and policy.shape != tuple(shape):
+        raise ContractError("bad_layout", f"{POLICY}: shape {policy.shape}, expected "
+                                          f"{tuple(shape)}")
+    return policy
 
 
 def decode_dynamics(msg,

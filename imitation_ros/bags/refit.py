@@ -164,7 +164,7 @@ def recorded_outputs(reader, topics: dict, session) -> dict:
     dynamics_shape = session.dynamics().shape
     decoders = {
         "policy": (partial(messages.decode_policy, shape=(n_states, n_actions)),
-                   8 * n_states * n_actions + LAYOUT_BYTES),
+                   8 * (n_states + 1) * (n_actions + 1) + LAYOUT_BYTES),   # compact or dense
         "dynamics": (partial(messages.decode_dynamics, shape=dynamics_shape),
                      8 * math.prod(dynamics_shape) + LAYOUT_BYTES),
         "diagnostics": (messages.decode_diagnostics, MAX_DIAGNOSTICS_BYTES)}

@@ -91,9 +91,11 @@ def flag_sets(walls: np.ndarray, n_states: int) -> int:
     return n_masks
 
 
-def policy_arrows(walls: np.ndarray, pi_hat: np.ndarray, flag_mask: int) -> list[Arrow]:
+def policy_arrows(walls: np.ndarray, pi_hat: np.ndarray | messages.CompactPolicy,
+                  flag_mask: int) -> list[Arrow]:
     """One arrow per open cell (by location) for argmax_a pi_hat(location, flag_mask, a)."""
-    n_states, n_actions = pi_hat.shape
+    policy = messages.CompactPolicy.of(pi_hat)
+    n_states, n_actions = policy.shape
     if n_actions != len(ACTION_NAMES):
         raise ViewError(f"{messages.POLICY} has {n_actions} actions; the arrows are "
                         f"{', '.join(ACTION_NAMES)}")
@@ -101,7 +103,7 @@ def policy_arrows(walls: np.ndarray, pi_hat: np.ndarray, flag_mask: int) -> list
     if not 0 <= flag_mask < n_masks:
         raise ViewError(f"flag set {flag_mask} is out of range: the map has "
                         f"{n_masks.bit_length() - 1} flags (0 to {n_masks - 1})")
-    rows = pi_hat[np.arange(n_states // n_masks) * n_masks + flag_mask]
+    rows = policy.rows_at(np.arange(n_states // n_masks) * n_masks + flag_mask)
     arrows = []
     for location, cell in enumerate(open_cells(walls)):
         action = int(np.argmax(rows[location]))
@@ -135,19 +137,21 @@ def trail(walls: np.ndarray, n_masks: int,
     return pieces
 
 
-def policy_view(walls: np.ndarray, pi_hat: np.ndarray,
+def policy_view(walls: np.ndarray, pi_hat: np.ndarray | messages.CompactPolicy,
                 trails: dict[str, Sequence[tuple[int, bool]]], flag_mask: int = -1,
                 mentor_state: int | None = None) -> PolicyView:
-    """The picture of ``pi_hat`` [S, A] on ``walls``: the arrows at ``flag_mask``, or, when it
-    is -1, at the flags the mentor holds in ``mentor_state`` (none before the mentor's first
-    state); ``trails`` maps "mentor" and "observer" to their latest (state, episode_start)."""
-    n_masks = flag_sets(walls, pi_hat.shape[0])
-    if mentor_state is not None and not 0 <= mentor_state < pi_hat.shape[0]:
+    """The picture of ``pi_hat`` ([S, A] or compact) on ``walls``: the arrows at
+    ``flag_mask``, or, when it is -1, at the flags the mentor holds in ``mentor_state`` (none
+    before the mentor's first state); ``trails`` maps "mentor" and "observer" to their latest
+    (state, episode_start)."""
+    policy = messages.CompactPolicy.of(pi_hat)
+    n_masks = flag_sets(walls, policy.n_states)
+    if mentor_state is not None and not 0 <= mentor_state < policy.n_states:
         raise ViewError(f"state {mentor_state} is out of range: the policy has "
-                        f"{pi_hat.shape[0]} states")
+                        f"{policy.n_states} states")
     if flag_mask < 0:
         flag_mask = 0 if mentor_state is None else int(mentor_state) % n_masks
-    return PolicyView(walls, flag_mask, policy_arrows(walls, pi_hat, flag_mask),
+    return PolicyView(walls, flag_mask, policy_arrows(walls, policy, flag_mask),
                       {who: trail(walls, n_masks, trails.get(who, ())) for who in TRAIL_COLOURS})
 
 

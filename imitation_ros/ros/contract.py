@@ -22,6 +22,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from imitation_ros import messages
 from imitation_ros.experiments.policy_view import TRAIL_COLOURS, PolicyView
 from imitation_ros.messages import (
+    COMPACT_POLICY_LABELS,
     DYNAMICS_LABELS,
     EXPERIENCE_LABEL,
     FRAME_ID,
@@ -29,6 +30,7 @@ from imitation_ros.messages import (
     MENTOR_STATE_LABEL,
     OCCUPIED,
     POLICY_LABELS,
+    CompactPolicy,
     ContractError,
     Experience,
     MentorState,
@@ -44,11 +46,12 @@ from imitation_ros.messages import (
     strides,
 )
 
-__all__ = ["ContractError", "Experience", "MentorState", "Topic", "TOPICS", "decode_diagnostics",
-           "decode_dynamics", "decode_experience", "decode_map", "decode_mentor_state",
-           "decode_policy", "decode_pose", "encode_diagnostics", "encode_dynamics",
-           "encode_experience", "encode_map", "encode_mentor_state", "encode_policy",
-           "encode_policy_markers", "encode_pose", "parse_value"]
+__all__ = ["CompactPolicy", "ContractError", "Experience", "MentorState", "Topic", "TOPICS",
+           "decode_diagnostics", "decode_dynamics", "decode_experience", "decode_map",
+           "decode_mentor_state", "decode_policy", "decode_pose", "encode_dense_policy",
+           "encode_diagnostics", "encode_dynamics", "encode_experience", "encode_map",
+           "encode_mentor_state", "encode_policy", "encode_policy_markers", "encode_pose",
+           "parse_value"]
 
 #: QoS profiles (explicit, so a recorder can store what the publishers offer).
 MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -130,8 +133,18 @@ def _encode_float_array(values: np.ndarray, labels) -> Float64MultiArray:
     return msg
 
 
-def encode_policy(pi_hat: np.ndarray) -> Float64MultiArray:
-    """pi_hat [S, A], row-major."""
+def encode_policy(pi_hat: np.ndarray | CompactPolicy) -> Float64MultiArray:
+    """pi_hat ([S, A], or compact) in the compact layout: the header row (S, the default row),
+    then (state, row) for each listed state (``messages.COMPACT_POLICY_LABELS``)."""
+    policy = CompactPolicy.of(pi_hat)
+    table = np.empty((len(policy.states) + 1, policy.n_actions + 1))
+    table[0, 0], table[0, 1:] = policy.n_states, policy.default
+    table[1:, 0], table[1:, 1:] = policy.states, policy.rows
+    return _encode_float_array(table, COMPACT_POLICY_LABELS)
+
+
+def encode_dense_policy(pi_hat: np.ndarray) -> Float64MultiArray:
+    """pi_hat [S, A] row-major: the layout of earlier bags, which the decoders still take."""
     return _encode_float_array(pi_hat, POLICY_LABELS)
 
 

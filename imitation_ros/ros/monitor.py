@@ -32,7 +32,7 @@ class RunMonitor(Node):
                  policy_shape: tuple[int, int] | None = None):
         super().__init__(name, namespace=namespace, context=context)
         self.fits: list[dict] = []
-        self.policy: np.ndarray | None = None
+        self.policy: contract.CompactPolicy | None = None
         self.dynamics: np.ndarray | None = None
         #: (topic, reason) -> how many statuses or messages were left out for it
         self.ignored: collections.Counter[tuple[str, str]] = collections.Counter()

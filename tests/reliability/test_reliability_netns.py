@@ -35,8 +35,8 @@ done = spin_until(executor, lambda: monitor.last_T >= t_max, timeout)
 # the last fit's policy and diagnostics travel on two topics: either may arrive first
 spin_until(executor, lambda: monitor.policy is not None and
            np.array_equal(monitor.policy, final_policy), 10.0)
-print(json.dumps({"done": done, "fits": monitor.fits,
-                  "policy": None if monitor.policy is None else monitor.policy.tolist()}))
+policy = None if monitor.policy is None else np.asarray(monitor.policy).tolist()
+print(json.dumps({"done": done, "fits": monitor.fits, "policy": policy}))
 monitor.destroy_node()
 rclpy.try_shutdown()
 """

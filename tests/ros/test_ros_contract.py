@@ -7,8 +7,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
+from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import Int64MultiArray, MultiArrayDimension
 
+from imitation_ros import messages
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import flagworld
 from imitation_ros.ros import contract
@@ -35,10 +37,47 @@ def test_experience_round_trip(step, start, state, action):
               elements=st.floats(0.01, 1)))
 def test_policy_round_trip_is_exact(weights):
     pi = weights / weights.sum(axis=1, keepdims=True)
+    S, A = pi.shape
+    pi[::2] = 1.0 / A       # rows at the default: not listed
     msg = contract.encode_policy(pi)
+    listed = np.flatnonzero((pi != 1.0 / A).any(axis=1))
+    K = len(listed)
     assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == \
-        [("states", pi.shape[0], pi.size), ("actions", pi.shape[1], pi.shape[1])]
-    assert np.array_equal(contract.decode_policy(msg, pi.shape), pi)
+        [("rows", K + 1, (K + 1) * (A + 1)), ("state,actions", A + 1, A + 1)]
+    table = np.asarray(msg.data).reshape(K + 1, A + 1)
+    assert table[0, 0] == S and np.array_equal(table[1:, 0], listed)
+    decoded = contract.decode_policy(msg, pi.shape)
+    assert np.array_equal(decoded.dense(), pi) and np.array_equal(decoded.states, listed)
+    # the dense layout of earlier bags decodes to the same policy
+    dense = contract.decode_policy(contract.encode_dense_policy(pi), pi.shape)
+    assert np.array_equal(dense.dense(), pi) and np.array_equal(dense.states, listed)
+    states = np.arange(S)[::-1]
+    assert np.array_equal(decoded.rows_at(states), pi[states])
+
+
+def test_policy_message_size_follows_the_listed_rows_not_the_states():
+    """10^6 states, 5,000 of them fitted: some 200 KB, not the 32 MB of the dense array."""
+    S, A, K = 10 ** 6, 4, 5000
+    policy = contract.CompactPolicy(S, np.full(A, 0.25), np.arange(K, dtype=np.int64) * 199,
+                                    np.tile([0.7, 0.1, 0.1, 0.1], (K, 1)))
+    raw = serialize_message(contract.encode_policy(policy))
+    assert len(raw) <= 8 * (K + 1) * (A + 1) + 100
+    decoded = contract.decode_policy(deserialize_message(raw, contract.POLICY.msg_type), (S, A))
+    assert np.array_equal(decoded.states, policy.states) and \
+        np.array_equal(decoded.rows, policy.rows)
+
+
+@pytest.mark.parametrize("header, states, kind", [
+    (4.5, [1.0], "bad_value"), (float("nan"), [1.0], "bad_value"), (0.0, [0.0], "bad_value"),
+    (4.0, [4.0], "bad_value"), (4.0, [2.0, 1.0], "bad_value"), (4.0, [1.5], "bad_value"),
+    (4.0, [-1.0], "bad_value")])
+def test_compact_policy_with_bad_states_is_rejected(header, states, kind):
+    table = np.full((len(states) + 1, 3), 0.5)
+    table[0, 0], table[1:, 0] = header, states
+    msg = contract.encode_dense_policy(table)
+    for dim, label in zip(msg.layout.dim, messages.COMPACT_POLICY_LABELS):
+        dim.label = label
+    assert _kind(contract.decode_policy, msg) == kind
 
 
 def test_dynamics_layout():
@@ -70,7 +109,7 @@ def test_decode_errors_carry_their_kind():
     assert _kind(contract.decode_mentor_state, msg) == "bad_layout"
     pi = contract.encode_policy(np.full((4, 4), 0.25))
     assert _kind(lambda m: contract.decode_policy(m, (5, 4)), pi) == "bad_layout"
-    pi.data = array.array("d", [float("nan")] * 16)
+    pi.data = array.array("d", [4.0] + [float("nan")] * 4)      # the header row
     assert _kind(contract.decode_policy, pi) == "not_finite"
     grid = contract.encode_map(flagworld().walls)
     grid.data = array.array("b", [50] * len(grid.data))

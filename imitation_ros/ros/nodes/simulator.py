@@ -99,8 +99,9 @@ class SimulatorNode(Node):
     def step(self):
         raise NotImplementedError
 
-    def on_policy(self, pi_hat) -> None:
-        """A new estimate pi_hat [S, A] arrived (the observer acts around it)."""
+    def on_policy(self, pi_hat: contract.CompactPolicy) -> None:
+        """A new estimate pi_hat (compact, of this world's S x A) arrived (the observer acts
+        around it)."""
 
     # -- pacing --------------------------------------------------------------------------------
     def _ready(self) -> bool:
