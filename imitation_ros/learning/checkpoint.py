@@ -45,10 +45,10 @@ SCALARS_CHARS = 64 * 1024
 HISTORY_CHARS = 32
 
 
-def save_checkpoint(learner: ImitationLearner, path: str | Path) -> None:
-    """Write ``learner``'s complete state to ``path`` atomically."""
+def save_checkpoint(learner: ImitationLearner | LearnerState, path: str | Path) -> None:
+    """Write ``learner``'s complete state (or that state itself) to ``path`` atomically."""
     path = Path(path)
-    arrays = _encode(learner.to_state())
+    arrays = _encode(learner if isinstance(learner, LearnerState) else learner.to_state())
     try:
         handle = tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.",
                                              suffix=".tmp", delete=False)

@@ -18,7 +18,7 @@ When to refit, every ``refit_every`` mentor steps:
 
 from __future__ import annotations
 
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 
@@ -26,7 +26,13 @@ from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.learning.checkpoint import restore_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
-from imitation_ros.learning.learner import FitJob, FitReport, Fitted, ImitationLearner
+from imitation_ros.learning.learner import (
+    FitJob,
+    FitReport,
+    Fitted,
+    ImitationLearner,
+    LearnerState,
+)
 from imitation_ros.messages import Experience, MentorState
 from imitation_ros.seeding import component_rng
 
@@ -50,6 +56,8 @@ class LearnerSession:
         self.held_steps: dict[str, set[int]] = {"mentor": set(), "observer": set()}
         self.held_in_a_row = {"mentor": False, "observer": False}
         self.reward = self.mentor_reward = 0.0
+        #: fits started and not finished yet
+        self.unfinished = 0
 
     # -- evidence ------------------------------------------------------------------------------
     def reject(self, who: str, kind: str) -> None:
@@ -118,17 +126,22 @@ class LearnerSession:
         """Refit now; return the fit's diagnostic values. Then release held messages."""
         return self.finish_fit(self.start_fit().run())
 
-    def start_fit(self) -> "PendingFit":
+    def start_fit(self, keep_state: bool = False) -> "PendingFit":
         """Start the refit that is due: what it fits (a copy of the counts), its seed and the
         intake's diagnostic values are fixed now, and the session goes on at once (sync mode:
         the held messages of the next phase are taken). The fit itself is
         :meth:`PendingFit.run`, which may run in another thread while the session takes more
-        messages; :meth:`finish_fit` installs it. Fits finish in the order they started."""
+        messages; :meth:`finish_fit` installs it. Fits finish in the order they started.
+        ``keep_state``: keep the learner's state as of now too, so that the fit's
+        :meth:`PendingFit.learner_state` is what the learner was just after it (a checkpoint)."""
         learner = self.learner
         T = self.target if self.sync else learner.mentor_stream.last_step
-        pending = PendingFit(learner.start_fit(), self._intake_values(T, learner.fits + 1), T,
+        job = learner.start_fit()
+        self.unfinished += 1
+        pending = PendingFit(job, self._intake_values(T, learner.fits + self.unfinished), T,
                              max(learner.observer_stream.last_step or 0, 0), self.reward,
-                             self.mentor_reward, self.evaluation)
+                             self.mentor_reward, self.evaluation,
+                             learner.to_state() if keep_state else None)
         self.reward = self.mentor_reward = 0.0
         self.target = (T // self.refit_every + 1) * self.refit_every
         if self.sync:
@@ -146,6 +159,7 @@ class LearnerSession:
         """Make a run :class:`PendingFit`'s estimate the learner's; return its diagnostic
         values."""
         self.learner.finish_fit(pending.fitted)
+        self.unfinished -= 1
         return pending.values
 
     def values(self, T: int = 0, report: FitReport | None = None) -> dict:
@@ -187,11 +201,18 @@ class PendingFit:
     then ``fitted`` and ``values`` (the fit's diagnostic values) are set."""
 
     def __init__(self, job: FitJob, intake: dict, T: int, observer_steps: int, reward: float,
-                 mentor_reward: float, evaluation: Evaluation | None):
+                 mentor_reward: float, evaluation: Evaluation | None,
+                 state: LearnerState | None = None):
         self.job, self.intake, self.T, self.observer_steps = job, intake, T, observer_steps
         self.reward, self.mentor_reward, self.evaluation = reward, mentor_reward, evaluation
+        self.state = state
         self.fitted: Fitted | None = None
         self.values: dict = {}
+
+    def learner_state(self) -> LearnerState:
+        """The learner's state just after this fit (started with ``keep_state``), whatever it
+        took since: what a learner fitting inline would have checkpointed."""
+        return replace(self.state, fits=self.intake["fit"], model=self.fitted.model.to_state())
 
     def run(self) -> "PendingFit":
         fitted = self.job.run()

@@ -4,6 +4,12 @@ at reduced size (the benchmark holds the load for 60 s and reports the figures).
 - mentor_sim free at 1000 Hz for 10 s with the recorder and em_learner, reliable QoS: the bag
   holds every step (by step counter), the learner misses none, its memory stays flat and its
   distinct transitions stay bounded.
+- mentor_sim free at 1000 Hz for 10,000 steps, taken by em_learner and a raw rclpy subscriber
+  (benchmarks/bench_intake.py, which runs it at the top rate): the learner's own count at its
+  last fit, which comes only once it has taken the last step, has every transition, no step lost
+  and no gap; its memory stays flat. (Steps are lost only if the learner falls more than the
+  publisher's depth, 1000 messages, behind: a second at this rate; its fits run in a worker
+  thread, so they never hold the intake up.)
 - The recorder killed with SIGKILL once it has every message: what `bag repair` recovers is a
   complete prefix, and what it lost of the reliable stream fits in the open chunk (plus
   the file's write buffer).
@@ -13,6 +19,7 @@ import io
 
 import pytest
 
+from benchmarks.bench_intake import live
 from benchmarks.bench_reliability import killed_recorder, load
 from imitation_ros.bags import BagError, BagReader
 
@@ -35,6 +42,17 @@ def test_load_every_step_recorded_and_learner_memory_flat(tmp_path):
     assert learner["rss_warm_max_kib"] - learner["rss_warm_min_kib"] < RSS_GROWTH_KIB, learner
     # counts, not histories: a few hundred distinct transitions for thousands of steps
     assert 0 < learner["n_distinct"][-1] < learner["n_mentor"] / 10
+
+
+def test_learner_takes_every_step_at_load(tmp_path):
+    steps, refit_every = 10_000, 2000
+    result = live(RATE, steps, refit_every, tmp_path)
+    learner, raw = result["learner"], result["raw"]
+    assert learner["n_mentor"] == steps, learner         # every transition of steps 0..steps
+    assert learner["lost_steps"] == 0 and learner["gaps"] == 0, learner
+    assert learner["fits"] == steps // refit_every
+    assert raw["lost_steps"] == 0, raw
+    assert learner["rss_warm_growth_kib"] < RSS_GROWTH_KIB, learner
 
 
 @pytest.mark.parametrize("chunk_size", [64 * 1024])

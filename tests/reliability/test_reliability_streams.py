@@ -12,6 +12,7 @@ make the core raise, over real DDS.
   and goes on learning.
 """
 
+import re
 import signal
 
 import numpy as np
@@ -221,5 +222,7 @@ def test_an_error_inside_a_callback_is_counted_and_survived(nodes, ros_context, 
     assert nodes.alive()
     assert nodes.stop("em_learner") == 0, nodes.describe()
     stderr = nodes.stderr("em_learner")
-    assert "internal error in the mentor/state callback, going on" in stderr
+    # (the checkpoint is written as a fit finishes: on the next message, or the worker's poll)
+    assert re.search("internal error in (the mentor/state callback|the fit worker's poll), "
+                     "going on", stderr), stderr
     assert "OverflowError" in stderr and "final checkpoint not written" in stderr

@@ -159,8 +159,11 @@ def publish_run(scene, pi_hat, steps: int):
     scene.publish(contract.POLICY.name, contract.encode_policy(pi_hat))
     # (the policy topic keeps one message: the good one must arrive before the bad one)
     scene.acked()
-    scene.publish(contract.POLICY.name, Float64MultiArray(
-        layout=contract.encode_policy(pi_hat).layout, data=[0.5] * pi_hat.size))
+    unnormalised = contract.encode_policy(pi_hat)
+    table = np.asarray(unnormalised.data).reshape(-1, pi_hat.shape[1] + 1)
+    table[:, 1:] = 0.5          # (the states column kept: only the rows break the contract)
+    scene.publish(contract.POLICY.name, Float64MultiArray(layout=unnormalised.layout,
+                                                          data=table.ravel().tolist()))
     mentor_walk, observer_walk = walks(steps)
     for (step, start, state), experience in zip(mentor_walk, observer_walk):
         scene.publish(contract.MENTOR_STATE.name, contract.encode_mentor_state(step, start, state))

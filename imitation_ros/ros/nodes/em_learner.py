@@ -21,6 +21,7 @@ topic (rclpy says which publisher sent a message no more than who may have).
 
 from __future__ import annotations
 
+import collections
 import json
 import struct
 import sys
@@ -57,6 +58,8 @@ FINAL_ACK_SECONDS = 5.0
 FLOOD_RATE = 100.0
 #: How often the executor looks whether the fit worker is done, while it runs.
 FIT_POLL_PERIOD = 0.002
+#: The most fits started and not finished (each holds a copy of the counts).
+MAX_QUEUED_FITS = 8
 #: CDR's little-endian encapsulation: how every rclpy publisher on this kind of machine writes.
 CDR_LE = b"\x00\x01"
 #: Values of the template messages RawStream checks its offsets with (none 0, all distinct).
@@ -116,6 +119,12 @@ class RawStream:
         return self.decode(msg)
 
 
+def _rejected_by_stream(values: dict) -> dict[str, int]:
+    """The rejections of each stream in a fit's diagnostic values (as of the fit's start)."""
+    return {who: sum(n for key, n in values.items() if key.startswith(f"rejected_{who}_"))
+            for who in ("mentor", "observer")}
+
+
 def _publisher_name(info) -> str:
     """A publisher's node (namespace and name), or its GID while discovery has no node for it."""
     if info.node_name.startswith("_NODE_NAME_UNKNOWN"):
@@ -158,7 +167,8 @@ class EMLearner(Node):
         self.rejection_log = LogThrottle(REJECTION_LOG_PERIOD)
         self.internal_errors = self.checkpoint_errors = 0
         #: what the last status reported: its time, rejections by stream and its errors
-        self.reported = (time.monotonic(), self._rejected_by_stream(), 0)
+        self.reported = (time.monotonic(), _rejected_by_stream(
+            {f"rejected_{kind}": n for kind, n in self.session.learner.rejected.items()}), 0)
         self.policy_pub = self._publisher(contract.POLICY)
         self.dynamics_pub = self._publisher(contract.DYNAMICS)
         self.diagnostics_pub = self._publisher(contract.DIAGNOSTICS)
@@ -171,11 +181,17 @@ class EMLearner(Node):
                                                   contract.encode_experience(*TEMPLATE_VALUES),
                                                   contract.decode_experience),
                                         "observer", self.session.experience)}
-        # the fits run in a worker thread: the executor takes messages meanwhile (EM's large
-        # array operations release the GIL); one fit at a time, finished in the order started
+        # the fits run in a worker thread, one at a time, while the executor takes messages
+        # (EM's large array operations release the GIL); each is started when it is due, as
+        # inline, and they finish in that order
         self.fit_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="em_fit")
-        self.fitting: tuple[PendingFit, Future] | None = None
-        poll = guarded(self, lambda _: self._fit_if_due(), self._count_internal_error)
+        self.fitting: collections.deque[tuple[PendingFit, Future]] = collections.deque()
+
+        def poll(_) -> None:
+            self._fit_if_due()
+
+        poll.__name__ = "the fit worker's poll"
+        poll = guarded(self, poll, self._count_internal_error)
         self.fit_poll = self.create_timer(FIT_POLL_PERIOD, lambda: poll(None))
         self.fit_poll.cancel()
         self.start_timer = self.create_timer(WAIT_PERIOD, self._start)
@@ -229,12 +245,13 @@ class EMLearner(Node):
                                    f"{learner.stats.n_mentor} mentor and "
                                    f"{learner.stats.n_observer} observer transitions")
 
-    def _save_checkpoint(self) -> None:
+    def _save_checkpoint(self, state=None) -> None:
         """Write the checkpoint; a file that cannot be written (disk full, directory gone) is
         logged and counted (``checkpoint_errors``), and learning goes on."""
         if self.params.checkpoint_path:
             try:
-                save_checkpoint(self.session.learner, self.params.checkpoint_path)
+                save_checkpoint(self.session.learner if state is None else state,
+                                self.params.checkpoint_path)
             except (UserError, OSError) as exc:
                 self.checkpoint_errors += 1
                 self.get_logger().error(f"checkpoint not written: {exc}",
@@ -249,28 +266,39 @@ class EMLearner(Node):
             self._publish_fit(self.session.values(self.session.target - self.params.refit_every))
 
     def _fit_if_due(self) -> None:
-        """Finish the worker's fit if it is done, then start the next one if it is due (after
-        every message, and every FIT_POLL_PERIOD while a fit runs)."""
-        if self.fitting is not None:
-            pending, future = self.fitting
-            if not future.done():
-                return
-            self.fitting = None
-            self.fit_poll.cancel()
-            future.result()         # the worker's error, if any, is this callback's
-            self._fitted(self.session.finish_fit(pending))
-        if self.session.fit_due():
-            pending = self.session.start_fit()
-            self.fitting = (pending, self.fit_worker.submit(pending.run))
+        """Finish the worker's fits that are done, then start every fit that is due (after
+        every message, and every FIT_POLL_PERIOD while fits run). Past MAX_QUEUED_FITS waiting,
+        the oldest is waited for: the intake then slows to the fits' pace."""
+        self._finish_fits()
+        while self.session.fit_due():
+            if len(self.fitting) >= MAX_QUEUED_FITS:
+                self._finish_fits(wait=True)
+            every = self.params.checkpoint_every
+            pending = self.session.start_fit(
+                keep_state=every > 0 and (self.session.learner.fits + len(self.fitting) + 1)
+                % every == 0)
+            self.fitting.append((pending, self.fit_worker.submit(pending.run)))
+        if self.fitting:
             self.fit_poll.reset()
+        else:
+            self.fit_poll.cancel()
         self._warn_rejections()
 
-    def _fitted(self, values: dict) -> None:
+    def _finish_fits(self, wait: bool = False) -> None:
+        """Finish the fits the worker is done with, in order (``wait``: the oldest one
+        whatever)."""
+        while self.fitting and (wait or self.fitting[0][1].done()):
+            pending, future = self.fitting.popleft()
+            wait = False
+            future.result()         # the worker's error, if any, is this callback's
+            self._fitted(self.session.finish_fit(pending), pending)
+
+    def _fitted(self, values: dict, pending: PendingFit) -> None:
         """A fit is in: checkpoint, publish the estimate and its diagnostics (and dynamics)."""
-        every = self.params.checkpoint_every
         try:
-            if every > 0 and values["fit"] % every == 0:
-                self._save_checkpoint()     # first: a fit anyone has seen survives a crash
+            if pending.state is not None:
+                # first: a fit anyone has seen survives a crash
+                self._save_checkpoint(pending.learner_state())
         finally:
             # published whatever became of the checkpoint: the lockstep waits for it
             self._publish_fit(values)
@@ -287,16 +315,11 @@ class EMLearner(Node):
             kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(rejected.items()))
             self.get_logger().warning(f"{total} stream messages rejected so far ({kinds})")
 
-    def _rejected_by_stream(self) -> dict[str, int]:
-        rejected = self.session.learner.rejected
-        return {who: sum(n for kind, n in rejected.items() if kind.startswith(f"{who}_"))
-                for who in ("mentor", "observer")}
-
     def _publish_fit(self, values: dict) -> None:
         stamp = self.get_clock().now().to_msg()
         self.policy_pub.publish(contract.encode_policy(self.session.learner.pi_hat))
         message = f"fit {values['fit']} at T={values['T']}"
-        now, rejected, errors = time.monotonic(), self._rejected_by_stream(), \
+        now, rejected, errors = time.monotonic(), _rejected_by_stream(values), \
             self.internal_errors + self.checkpoint_errors
         then, rejected_then, errors_then = self.reported
         self.reported = (now, rejected, errors)
@@ -322,14 +345,11 @@ class EMLearner(Node):
     def on_shutdown(self) -> None:
         """Finish the fit that runs, write the checkpoint, publish the final tau and give
         subscribers a moment to take it."""
-        try:
-            if self.fitting is not None:
-                pending, future = self.fitting
-                self.fitting = None
-                future.result()
-                self._fitted(self.session.finish_fit(pending))
-        except Exception:       # what the guard catches during the run
-            self.get_logger().error(f"last fit not finished:\n{traceback.format_exc()}")
+        while self.fitting:
+            try:
+                self._finish_fits(wait=True)
+            except Exception:       # what the guard catches during the run
+                self.get_logger().error(f"a last fit not finished:\n{traceback.format_exc()}")
         self.fit_worker.shutdown()
         try:
             self._save_checkpoint()
