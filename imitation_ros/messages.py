@@ -56,7 +56,14 @@ POLICY_LABELS = ("states", "actions")
 COMPACT_POLICY_LABELS = ("rows", "state,actions")
 #: How far from 1 a distribution in learner/policy or learner/dynamics may sum (rounding only).
 NORMALISED_TOL = 1e-6
+#: learner/dynamics, dense (earlier bags; still decoded): tau [C, A, O] row-major.
 DYNAMICS_LABELS = ("contexts", "actions", "outcomes")
+#: learner/dynamics, compact (what the learner publishes): an N x 2 matrix of (index,
+#: probability) pairs. Row 0 is (C, A) (O = C outcomes); row 1 (R, the probability of each
+#: outcome of a (context, action) row not listed below); then R rows (c * A + a, the probability
+#: of each outcome of row (c, a) not listed below), then (key = (c * A + a) * O + o, tau(o | c,
+#: a)) for each listed outcome; row indices and keys strictly increasing (docs/scale.md).
+COMPACT_DYNAMICS_LABELS = ("entries", "index,probability")
 
 
 class ContractError(ValueError):
@@ -255,9 +262,130 @@ def decode_policy(msg, shape: tuple[int, int] | None = None) -> CompactPolicy:
     return policy
 
 
-def decode_dynamics(msg,
-                    shape: tuple[int, int, int] | None = None) -> np.ndarray:
-    return _decode_float_array(msg, DYNAMICS_LABELS, DYNAMICS, shape)
+@dataclass(frozen=True, eq=False)
+class CompactDynamics:
+    """tau [C, A, O] (O = C) as what differs from one default: ``default`` for every outcome
+    of a row not in ``row_ids``, ``row_defaults`` for the unlisted outcomes of those rows,
+    ``values`` at ``keys``. What learner/dynamics carries and its decoder returns."""
+
+    n_contexts: int
+    n_actions: int
+    default: float
+    row_ids: np.ndarray
+    row_defaults: np.ndarray
+    keys: np.ndarray
+    values: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.n_contexts, self.n_actions, self.n_contexts
+
+    @classmethod
+    def of(cls, tau) -> "CompactDynamics":
+        """``tau`` itself if compact; else from anything with ``n_contexts``, ``n_actions``,
+        ``keys``, ``values`` and a per-row ``default`` [C, A] (the learner's estimate), or a
+        dense [C, A, C] array: the same dynamics exactly."""
+        if isinstance(tau, CompactDynamics):
+            return tau
+        if isinstance(tau, np.ndarray) or not hasattr(tau, "keys"):
+            dense = np.asarray(tau, dtype=np.float64)
+            C, A, O = dense.shape
+            if O != C:
+                raise ValueError(f"{C} contexts but {O} outcomes")
+            flat = dense.reshape(C * A, O)
+            row_default = flat[:, 0].copy()
+            keys = np.flatnonzero((flat != row_default[:, None]).ravel())
+            return cls._from_rows(C, A, row_default, keys, dense.ravel()[keys])
+        return cls._from_rows(tau.n_contexts, tau.n_actions, np.asarray(tau.default).ravel(),
+                              np.asarray(tau.keys, dtype=np.int64),
+                              np.asarray(tau.values, dtype=np.float64))
+
+    @classmethod
+    def _from_rows(cls, n_contexts, n_actions, row_default, keys, values) -> "CompactDynamics":
+        n_outcomes = n_contexts
+        with_keys = np.zeros(len(row_default), dtype=bool)
+        with_keys[keys // n_outcomes] = True
+        # the rows without listed outcomes share one default (the prior's); take it from one
+        plain = np.flatnonzero(~with_keys)
+        default = float(row_default[plain[0]] if len(plain) else row_default[0])
+        row_ids = np.flatnonzero(row_default != default)
+        return cls(n_contexts, n_actions, default, row_ids, row_default[row_ids], keys, values)
+
+    def dense(self) -> np.ndarray:
+        C, A = self.n_contexts, self.n_actions
+        out = np.full((C * A, C), self.default)
+        out[self.row_ids] = self.row_defaults[:, None]
+        out.reshape(-1)[self.keys] = self.values
+        return out.reshape(C, A, C)
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return self.dense() if dtype is None else self.dense().astype(dtype)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, CompactDynamics) and self.shape == other.shape and \
+            self.default == other.default and all(
+                np.array_equal(getattr(self, name), getattr(other, name))
+                for name in ("row_ids", "row_defaults", "keys", "values"))
+
+    __hash__ = None
+
+
+def _decode_compact_dynamics(msg) -> CompactDynamics:
+    n_rows, width = _check_dims(msg, COMPACT_DYNAMICS_LABELS, DYNAMICS)
+    if n_rows < 2 or width != 2:
+        raise ContractError("bad_layout", f"{DYNAMICS}: {n_rows} x {width}, expected at least "
+                                          "2 x 2")
+    table = np.array(msg.data, dtype=np.float64).reshape(n_rows, 2)
+    (C, A), (R, default) = table[0], table[1]
+    if not all(np.isfinite(x) and x == int(x) and 1 <= x <= 2 ** 31 for x in (C, A)) or \
+            not (np.isfinite(R) and R == int(R) and 0 <= R <= n_rows - 2):
+        raise ContractError("bad_value", f"{DYNAMICS}: the header must be C, A >= 1 and a row "
+                                         "count that fits")
+    C, A, R = int(C), int(A), int(R)
+    rows, keys = table[2:2 + R], table[2 + R:]
+
+    def indices(column, limit, what) -> np.ndarray:
+        if not (np.all(np.isfinite(column)) and np.all(column == np.floor(column)) and
+                np.all(column >= 0) and np.all(column < limit) and np.all(np.diff(column) > 0)):
+            raise ContractError("bad_value", f"{DYNAMICS}: the {what} must be integers in "
+                                             f"[0, {limit}), strictly increasing")
+        return column.astype(np.int64)
+
+    row_ids = indices(rows[:, 0], C * A, "row indices")
+    key_ids = indices(keys[:, 0], C * A * C, "keys")
+    probabilities = np.concatenate([[default], rows[:, 1], keys[:, 1]])
+    if not np.all(np.isfinite(probabilities)):
+        raise ContractError("not_finite", f"{DYNAMICS}: probabilities must be finite")
+    if np.any(probabilities < 0):
+        raise ContractError("negative", f"{DYNAMICS}: probabilities must be >= 0")
+    dynamics = CompactDynamics(C, A, float(default), row_ids, rows[:, 1], key_ids, keys[:, 1])
+    row_default = np.full(C * A, dynamics.default)
+    row_default[row_ids] = dynamics.row_defaults
+    of_row = key_ids // C
+    listed = np.bincount(of_row, minlength=C * A)
+    totals = np.bincount(of_row, weights=dynamics.values, minlength=C * A) + \
+        (C - listed) * row_default
+    if not np.allclose(totals, 1.0, rtol=0.0, atol=NORMALISED_TOL):
+        raise ContractError("not_normalised", f"{DYNAMICS}: the distributions over the "
+                                              "outcomes must sum to 1")
+    return dynamics
+
+
+def decode_dynamics(msg, shape: tuple[int, int, int] | None = None) -> CompactDynamics:
+    """learner/dynamics in either layout (compact, or the dense one of earlier bags), of
+    ``shape`` (C, A, O) if given."""
+    if [d.label for d in msg.layout.dim] == list(DYNAMICS_LABELS):
+        dense = _decode_float_array(msg, DYNAMICS_LABELS, DYNAMICS)
+        if dense.shape[0] != dense.shape[2]:
+            raise ContractError("bad_layout", f"{DYNAMICS}: {dense.shape[0]} contexts but "
+                                              f"{dense.shape[2]} outcomes")
+        dynamics = CompactDynamics.of(dense)
+    else:
+        dynamics = _decode_compact_dynamics(msg)
+    if shape is not None and dynamics.shape != tuple(shape):
+        raise ContractError("bad_layout", f"{DYNAMICS}: shape {dynamics.shape}, expected "
+                                          f"{tuple(shape)}")
+    return dynamics
 
 
 def decode_map(msg) -> np.ndarray:

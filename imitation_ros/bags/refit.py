@@ -41,6 +41,8 @@ MAX_STREAM_BYTES = 4096
 #: Room beside an estimate's values (8 bytes each) for its layout, and the most bytes of CDR a
 #: recorded diagnostics message may take.
 LAYOUT_BYTES, MAX_DIAGNOSTICS_BYTES = 64 * 1024, 2 ** 20
+#: Estimates recorded in another form than ours are compared as dense arrays up to this size.
+DENSE_COMPARE_LIMIT = 10 ** 8
 
 
 def recorded_config(reader):
@@ -100,7 +102,7 @@ def refit(reader, model: str, config=None, map_file: Path | None = None,
     result = {
         "seed": session_seed(config, seed), "fits": learner.fits,
         "n_states": learner.n_states, "n_actions": learner.n_actions,
-        "pi_hat": learner.pi_hat.tolist(), "tau_hat": session.dynamics().tolist(),
+        "pi_hat": learner.pi_hat.tolist(), "tau_hat": compact_dynamics_json(session.dynamics()),
         "counts": {"n_mentor": learner.stats.n_mentor, "n_observer": learner.stats.n_observer,
                    "n_distinct": learner.stats.n_distinct,
                    "rejected": dict(learner.rejected)},
@@ -161,12 +163,14 @@ def recorded_outputs(reader, topics: dict, session) -> dict:
     """The live learner's fits (diagnostics) and its last published policy and dynamics, of the
     shapes ``session`` fits; ``ignored`` counts the recorded ones that break the contract."""
     n_states, n_actions = session.learner.n_states, session.learner.n_actions
-    dynamics_shape = session.dynamics().shape
+    tau = session.dynamics()
+    dynamics_shape = (tau.n_contexts, tau.n_actions, tau.n_outcomes)
     decoders = {
         "policy": (partial(messages.decode_policy, shape=(n_states, n_actions)),
                    8 * (n_states + 1) * (n_actions + 1) + LAYOUT_BYTES),   # compact or dense
-        "dynamics": (partial(messages.decode_dynamics, shape=dynamics_shape),
-                     8 * math.prod(dynamics_shape) + LAYOUT_BYTES),
+        "dynamics": (partial(messages.decode_dynamics, shape=dynamics_shape),   # either layout
+                     16 * (2 + math.prod(dynamics_shape[:2]) + math.prod(dynamics_shape)) +
+                     LAYOUT_BYTES),
         "diagnostics": (messages.decode_diagnostics, MAX_DIAGNOSTICS_BYTES)}
     out: dict = {"fits": [], "ignored": 0}
     wanted = {topics[k]: k for k in ("policy", "dynamics", "diagnostics") if topics[k]}
@@ -190,16 +194,39 @@ def _fit_number(value) -> int:
     return value if isinstance(value, int) and not isinstance(value, bool) else 0
 
 
-def compare(recorded: dict, values: dict, pi_hat: np.ndarray, tau_hat: np.ndarray) -> dict:
+def compact_dynamics_json(tau) -> dict:
+    """The learner's tau in the compact form of learner/dynamics, as plain JSON values (its
+    size follows the counts: a dense [C, A, C] array is too large on a large map)."""
+    compact = messages.CompactDynamics.of(tau)
+    return {"n_contexts": compact.n_contexts, "n_actions": compact.n_actions,
+            "default": compact.default, **{name: getattr(compact, name).tolist() for name in (
+                "row_ids", "row_defaults", "keys", "values")}}
+
+
+def dynamics_from_json(values: dict) -> messages.CompactDynamics:
+    """:func:`compact_dynamics_json` back (``.dense()`` is the [C, A, C] array)."""
+    return messages.CompactDynamics(
+        int(values["n_contexts"]), int(values["n_actions"]), float(values["default"]),
+        *(np.asarray(values[name], dtype=np.int64 if name in ("row_ids", "keys") else float)
+          for name in ("row_ids", "row_defaults", "keys", "values")))
+
+
+def compare(recorded: dict, values: dict, pi_hat: np.ndarray, tau_hat) -> dict:
     """How the refit's last fit compares with the live learner's (exact equality)."""
     final = recorded["fits"][-1]
     keys = ("fit", "n_mentor", "n_observer", "log_likelihood", "em_iterations")
     out = {"final_fit": {k: final.get(k) for k in keys},
            "same_fit": all(final.get(k) == values.get(k) for k in keys),
            "ignored": recorded["ignored"]}
-    for kind, estimate in (("policy", pi_hat), ("dynamics", tau_hat)):
+    estimates = {"policy": messages.CompactPolicy.of(pi_hat),
+                 "dynamics": messages.CompactDynamics.of(tau_hat)}
+    for kind, estimate in estimates.items():
         if kind in recorded:
-            out[f"same_{kind}"] = bool(np.array_equal(recorded[kind], estimate))
+            # the same parts when the learner published it; else (a dense layout) the same array
+            same = recorded[kind] == estimate or (
+                math.prod(estimate.shape) <= DENSE_COMPARE_LIMIT and
+                np.array_equal(recorded[kind].dense(), estimate.dense()))
+            out[f"same_{kind}"] = bool(same)
     return out
 
 

@@ -20,11 +20,10 @@ from __future__ import annotations
 
 from dataclasses import asdict, replace
 
-import numpy as np
-
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.learning.checkpoint import restore_checkpoint
+from imitation_ros.learning.em import DynamicsEstimate
 from imitation_ros.learning.evaluation import Evaluation
 from imitation_ros.learning.learner import (
     FitJob,
@@ -190,9 +189,9 @@ class LearnerSession:
             **{f"rejected_{kind}": n for kind, n in sorted(learner.rejected.items())},
         }
 
-    def dynamics(self) -> np.ndarray:
-        """The current tau estimate, dense [contexts, actions, outcomes]."""
-        return self.learner.model.tau_.dense()
+    def dynamics(self) -> DynamicsEstimate:
+        """The current tau estimate (sparse: ``.dense()`` is [contexts, actions, outcomes])."""
+        return self.learner.model.tau_
 
 
 class PendingFit:

@@ -22,6 +22,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from imitation_ros import messages
 from imitation_ros.experiments.policy_view import TRAIL_COLOURS, PolicyView
 from imitation_ros.messages import (
+    COMPACT_DYNAMICS_LABELS,
     COMPACT_POLICY_LABELS,
     DYNAMICS_LABELS,
     EXPERIENCE_LABEL,
@@ -30,6 +31,7 @@ from imitation_ros.messages import (
     MENTOR_STATE_LABEL,
     OCCUPIED,
     POLICY_LABELS,
+    CompactDynamics,
     CompactPolicy,
     ContractError,
     Experience,
@@ -46,12 +48,12 @@ from imitation_ros.messages import (
     strides,
 )
 
-__all__ = ["CompactPolicy", "ContractError", "Experience", "MentorState", "Topic", "TOPICS",
-           "decode_diagnostics", "decode_dynamics", "decode_experience", "decode_map",
-           "decode_mentor_state", "decode_policy", "decode_pose", "encode_dense_policy",
-           "encode_diagnostics", "encode_dynamics", "encode_experience", "encode_map",
-           "encode_mentor_state", "encode_policy", "encode_policy_markers", "encode_pose",
-           "parse_value"]
+__all__ = ["CompactDynamics", "CompactPolicy", "ContractError", "Experience", "MentorState",
+           "Topic", "TOPICS", "decode_diagnostics", "decode_dynamics", "decode_experience",
+           "decode_map", "decode_mentor_state", "decode_policy", "decode_pose",
+           "encode_dense_dynamics", "encode_dense_policy", "encode_diagnostics",
+           "encode_dynamics", "encode_experience", "encode_map", "encode_mentor_state",
+           "encode_policy", "encode_policy_markers", "encode_pose", "parse_value"]
 
 #: QoS profiles (explicit, so a recorder can store what the publishers offer).
 MAP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
@@ -148,8 +150,22 @@ def encode_dense_policy(pi_hat: np.ndarray) -> Float64MultiArray:
     return _encode_float_array(pi_hat, POLICY_LABELS)
 
 
-def encode_dynamics(tau_hat: np.ndarray) -> Float64MultiArray:
-    """tau_hat [contexts, actions, outcomes], row-major (states unfactored, locations factored)."""
+def encode_dynamics(tau_hat) -> Float64MultiArray:
+    """tau_hat (the learner's sparse estimate, a CompactDynamics or a dense [contexts, actions,
+    outcomes] array; states unfactored, locations factored) in the compact layout
+    (``messages.COMPACT_DYNAMICS_LABELS``)."""
+    tau = CompactDynamics.of(tau_hat)
+    table = np.empty((2 + len(tau.row_ids) + len(tau.keys), 2))
+    table[0] = tau.n_contexts, tau.n_actions
+    table[1] = len(tau.row_ids), tau.default
+    rows = slice(2, 2 + len(tau.row_ids))
+    table[rows, 0], table[rows, 1] = tau.row_ids, tau.row_defaults
+    table[rows.stop:, 0], table[rows.stop:, 1] = tau.keys, tau.values
+    return _encode_float_array(table, COMPACT_DYNAMICS_LABELS)
+
+
+def encode_dense_dynamics(tau_hat: np.ndarray) -> Float64MultiArray:
+    """tau_hat [contexts, actions, outcomes] row-major: the layout of earlier bags."""
     return _encode_float_array(tau_hat, DYNAMICS_LABELS)
 
 

@@ -13,7 +13,6 @@ import collections
 import time
 from typing import Callable
 
-import numpy as np
 from rclpy.node import Node
 
 from imitation_ros.ros import contract
@@ -33,7 +32,7 @@ class RunMonitor(Node):
         super().__init__(name, namespace=namespace, context=context)
         self.fits: list[dict] = []
         self.policy: contract.CompactPolicy | None = None
-        self.dynamics: np.ndarray | None = None
+        self.dynamics: contract.CompactDynamics | None = None
         #: (topic, reason) -> how many statuses or messages were left out for it
         self.ignored: collections.Counter[tuple[str, str]] = collections.Counter()
         self._accept = accept

@@ -88,7 +88,7 @@ def _bad_policies() -> list:
     nan = uniform.copy()
     nan[3, 1] = np.nan
     short = contract.encode_policy(uniform)
-    short.data = short.data[:100]
+    short.data = short.data[:-1]
     return [contract.encode_policy(nan), contract.encode_policy(uniform[:10]), short]
 
 

@@ -16,7 +16,7 @@ from std_msgs.msg import Int64MultiArray, String
 
 from imitation_ros.bags import BagReader, BagWriter, type_hash, type_name_of
 from imitation_ros.bags.format import METADATA_RECORD
-from imitation_ros.bags.refit import refit
+from imitation_ros.bags.refit import dynamics_from_json, refit
 from imitation_ros.cli.main import main
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
@@ -188,7 +188,8 @@ def test_learn_equals_the_core_learner_fed_directly(protocol_bag, tmp_path):
     result = refit(BagReader(path), "factored", RunConfig(config, model="factored"))
     assert result["fits"] == run.learner.fits == 3
     np.testing.assert_array_equal(np.array(result["pi_hat"]), run.learner.pi_hat)
-    np.testing.assert_array_equal(np.array(result["tau_hat"]), run.learner.model.tau_.dense())
+    np.testing.assert_array_equal(dynamics_from_json(result["tau_hat"]).dense(),
+                                  run.learner.model.tau_.dense())
     assert result["counts"]["n_mentor"] == run.learner.stats.n_mentor == 300
     out = tmp_path / "estimates.json"
     assert main(["learn", str(path), "--out", str(out)]) == 0

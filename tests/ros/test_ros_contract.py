@@ -13,6 +13,8 @@ from std_msgs.msg import Int64MultiArray, MultiArrayDimension
 from imitation_ros import messages
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.domain.gridmap import flagworld
+from imitation_ros.learning.em import ImitationEM
+from imitation_ros.learning.statistics import TransitionCounts
 from imitation_ros.ros import contract
 
 steps = st.integers(0, 2 ** 40)
@@ -80,13 +82,28 @@ def test_compact_policy_with_bad_states_is_rejected(header, states, kind):
     assert _kind(contract.decode_policy, msg) == kind
 
 
-def test_dynamics_layout():
-    tau = np.random.default_rng(0).random((5, 4, 7))
-    tau /= tau.sum(axis=2, keepdims=True)
+def test_dynamics_round_trip_is_exact_and_follows_the_counts():
+    stats = TransitionCounts(6, 4)
+    for s, a, s_next in ((0, 1, 2), (0, 1, 3), (4, 0, 4), (2, 3, 1)):
+        stats.add_observer(s, a, s_next, count=s_next + 1)
+    tau = ImitationEM(6, 4, random_state=0).fit(stats).tau_
     msg = contract.encode_dynamics(tau)
+    n = 2 + 3 + len(tau.keys)          # header, the 3 rows with counts, their listed outcomes
     assert [(d.label, d.size, d.stride) for d in msg.layout.dim] == \
-        [("contexts", 5, 140), ("actions", 4, 28), ("outcomes", 7, 7)]
-    assert np.array_equal(contract.decode_dynamics(msg), tau)
+        [("entries", n, 2 * n), ("index,probability", 2, 2)]
+    decoded = contract.decode_dynamics(msg, (6, 4, 6))
+    assert np.array_equal(decoded.dense(), tau.dense())
+    assert decoded == contract.CompactDynamics.of(tau)
+    dense = contract.decode_dynamics(contract.encode_dense_dynamics(tau.dense()))
+    assert np.array_equal(dense.dense(), tau.dense())
+    assert np.array_equal(contract.decode_dynamics(contract.encode_dynamics(dense)).dense(),
+                          tau.dense())
+    broken = contract.encode_dynamics(tau)
+    broken.data[3] = 0.9          # the default of every row without counts
+    assert _kind(contract.decode_dynamics, broken) == "not_normalised"
+    broken = contract.encode_dynamics(tau)
+    broken.data[-2] = 6 * 4 * 6   # a key out of range
+    assert _kind(contract.decode_dynamics, broken) == "bad_value"
 
 
 def _kind(decode, msg):

@@ -414,7 +414,7 @@ def test_messages_decoded_from_the_bags_schemas_decode_as_rclpy_messages_do(tmp_
     decoders the same values, bit for bit, as the live learner's rclpy messages."""
     rng = np.random.default_rng(3)
     pi = rng.dirichlet(np.ones(4), size=5)
-    tau = rng.dirichlet(np.ones(3), size=(2, 4))
+    tau = rng.dirichlet(np.ones(3), size=(3, 4))
     wrong = contract.encode_mentor_state(1, False, 2)
     wrong.layout.dim[0].label = "state"
     sent = [("/mentor/state", contract.encode_mentor_state(7, True, 3),

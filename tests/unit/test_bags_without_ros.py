@@ -15,7 +15,7 @@ from rclpy.serialization import serialize_message
 
 from imitation_ros.bags import BagReader, BagWriter, type_name_of
 from imitation_ros.bags.format import METADATA_RECORD
-from imitation_ros.bags.refit import session_settings
+from imitation_ros.bags.refit import dynamics_from_json, session_settings
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.learning.session import LearnerSession
@@ -144,7 +144,8 @@ def test_info_repair_and_learn_run_with_ros_blocked(live_bag, tmp_path):
     result = json.loads(estimates.read_text())["models"][MODEL]
     assert result["fits"] == session.learner.fits == 2
     assert np.array_equal(result["pi_hat"], session.learner.pi_hat)
-    assert np.array_equal(result["tau_hat"], session.dynamics())
+    assert np.array_equal(dynamics_from_json(result["tau_hat"]).dense(),
+                          session.dynamics().dense())
     assert result["counts"]["rejected"] == {"mentor_bad_layout": 1}
     assert all(result["recorded"][same] for same in ("same_fit", "same_policy", "same_dynamics"))
     timing = ("fit_seconds",)
