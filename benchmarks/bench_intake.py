@@ -41,7 +41,7 @@ FULL = {"seconds": 60.0, "probe_seconds": 5.0, "refit_every": 5000, "profile_ste
 #: step LAST (or after a stop signal) it prints JSON: messages taken, the marks, the CPU seconds
 #: between the first and last mark and the steps between them.
 RAW_COUNTER = """
-import json, signal, struct, sys, time, rclpy
+import json, os, signal, struct, sys, time, rclpy
 from rclpy.experimental import EventsExecutor
 from imitation_ros.ros import contract
 from imitation_ros.ros.nodes.em_learner import stream_qos
@@ -57,7 +57,7 @@ def on_raw(raw):
     top[0] = max(top[0], step)
     if step % every == 0:
         marks.append((step, time.monotonic()))
-        cpu.append(sum(time.times()[:2]))
+        cpu.append(sum(os.times()[:2]))
 node.create_subscription(contract.MENTOR_STATE.msg_type, contract.MENTOR_STATE.name, on_raw,
                          stream_qos(contract.MENTOR_STATE), raw=True)
 executor = EventsExecutor()
