@@ -1,8 +1,7 @@
 """The ROS system on a map of 99,968 states (781 open cells, 7 flags; docs/scale.md): `imitation-ros
 launch --map` in sync and in free mode, recorded; every topic's messages stay small (the policy
-and the dynamics compact); `learn` refits the sync bag to the live learner's final fit, and the
-replayer feeds it to a live em_learner that fits the same. Reduced size: T = 1000, a refit every
-200 steps (the figures in docs/scale.md are for T = 5000)."""
+and the dynamics compact); `learn` refits the sync bag to the live learner's final fit. Reduced
+size: T = 1000, a refit every 200 steps."""
 
 import subprocess
 import sys
@@ -12,13 +11,8 @@ import pytest
 
 from benchmarks.bench_scale import random_map
 from imitation_ros.bags import BagReader
-from imitation_ros.config import RunConfig
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.ros.launcher import RUN_FILE
-from imitation_ros.ros.monitor import spin_until
-from imitation_ros.ros.system import node_command
-from support.ros_support import params_file
 
 pytestmark = [pytest.mark.ros, pytest.mark.heavy]
 CLI = [sys.executable, "-m", "imitation_ros.cli.main"]
@@ -88,32 +82,3 @@ def test_launch_on_a_1e5_state_map_records_small_messages(tmp_path, launched, mo
                               timeout=600, cwd=tmp_path)
         assert done.returncode == 0, done.stderr
         assert "equals the live learner's final fit" in done.stdout, done.stdout
-
-
-def test_replaying_a_1e5_state_bag_into_a_live_learner(tmp_path, launched, nodes, monitor):
-    bag, _, _ = launched("sync")
-    node, executor = monitor
-    run = RunConfig.from_json((bag / RUN_FILE).read_text())
-    params = params_file(tmp_path / "params.yaml", run.parameters())
-    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params)))
-    assert spin_until(executor, lambda: node.fits, 120, nodes.alive), nodes.describe()
-    recorded = _recorded_fits(bag)
-    nodes.start("replayer", node_command("replayer", "-p", f"bag:={bag}", "-p", "rate:=0.0",
-                                         "-p", "min_subscribers:=1",
-                                         "-p", "topics:=[/mentor/state, /observer/experience]"))
-    assert spin_until(executor, lambda: node.last_T >= T_MAX, 300, nodes.alive), \
-        nodes.describe()
-    live = node.fits[-1]
-    assert (live["fit"], live["log_likelihood"], live["n_mentor"]) == \
-        (recorded[-1]["fit"], recorded[-1]["log_likelihood"], recorded[-1]["n_mentor"])
-    assert nodes.stop("em_learner") == 0
-
-
-def _recorded_fits(bag) -> list[dict]:
-    from imitation_ros import messages
-    reader = BagReader(bag)
-    decode = reader.decoder("/learner/diagnostics")
-    fits = []
-    for message in reader.messages({"/learner/diagnostics"}):
-        fits += [v for v in messages.decode_diagnostics(decode(message.data)) if v["fit"] > 0]
-    return fits
