@@ -18,7 +18,10 @@ When to refit, every ``refit_every`` mentor steps:
 
 from __future__ import annotations
 
+import copy
 from dataclasses import asdict, replace
+
+import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
@@ -32,6 +35,7 @@ from imitation_ros.learning.learner import (
     ImitationLearner,
     LearnerState,
 )
+from imitation_ros.learning.reward_informed import RewardInformedPlanner
 from imitation_ros.messages import Experience, MentorState
 from imitation_ros.seeding import component_rng
 
@@ -40,14 +44,20 @@ class LearnerSession:
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None,
                  seed: int, run: int, refit_every: int, mode: str, em_options: dict,
                  evaluation: Evaluation | None = None,
-                 max_step_jump: int = settings.default("max_step_jump")):
+                 max_step_jump: int = settings.default("max_step_jump"),
+                 planner: RewardInformedPlanner | None = None):
         if refit_every < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
+        if planner is not None and planner.rewards.shape != (n_states, n_actions):
+            raise ValueError(f"observer_policy plan: the map has {planner.rewards.shape[0]} "
+                             f"states x {planner.rewards.shape[1]} actions, the learner "
+                             f"{n_states} x {n_actions}")
         self.learner = ImitationLearner(n_states, n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
                                         max_step_jump=max_step_jump, **em_options)
         self.refit_every, self.sync = refit_every, mode == "sync"
-        self.evaluation = evaluation
+        self.evaluation, self.planner = evaluation, planner
+        self._plan: tuple[int, np.ndarray] | None = None
         self.target = refit_every
         #: sync mode: the messages beyond the phase, by stream in arrival order (at most
         #: max_step_jump each), their steps, and whether two of those are consecutive
@@ -139,7 +149,9 @@ class LearnerSession:
         self.unfinished += 1
         pending = PendingFit(job, self._intake_values(T, learner.fits + self.unfinished), T,
                              max(learner.observer_stream.last_step or 0, 0), self.reward,
-                             self.mentor_reward, self.evaluation,
+                             self.mentor_reward,
+                             # with a planner, evaluated as it finishes (around its plan)
+                             self.evaluation if self.planner is None else None,
                              learner.to_state() if keep_state else None)
         self.reward = self.mentor_reward = 0.0
         self.target = (T // self.refit_every + 1) * self.refit_every
@@ -157,8 +169,17 @@ class LearnerSession:
     def finish_fit(self, pending: "PendingFit") -> dict:
         """Make a run :class:`PendingFit`'s estimate the learner's; return its diagnostic
         values."""
-        self.learner.finish_fit(pending.fitted)
+        report = self.learner.finish_fit(pending.fitted)
         self.unfinished -= 1
+        if self.planner is not None:
+            # planned on the counts the fit saw, whatever came since (as an inline fit would)
+            fitted = copy.copy(self.learner)
+            fitted.stats = pending.fitted.stats
+            self._plan = (self.learner.fits, self.planner.policy(fitted))
+            if self.evaluation is not None:
+                pending.values |= _metric_values(self.evaluation, fitted, pending.T,
+                                                 pending.observer_steps, pending.reward,
+                                                 pending.mentor_reward, report, self._plan[1])
         return pending.values
 
     def values(self, T: int = 0, report: FitReport | None = None) -> dict:
@@ -168,7 +189,7 @@ class LearnerSession:
         if self.evaluation is not None:
             values |= _metric_values(self.evaluation, learner, T,
                                      max(learner.observer_stream.last_step or 0, 0),
-                                     self.reward, self.mentor_reward, report)
+                                     self.reward, self.mentor_reward, report, self.policy())
         return values
 
     def _intake_values(self, T: int, fit: int) -> dict:
@@ -188,6 +209,16 @@ class LearnerSession:
             "rejected": sum(learner.rejected.values()),
             **{f"rejected_{kind}": n for kind, n in sorted(learner.rejected.items())},
         }
+
+    def policy(self) -> np.ndarray:
+        """[S, A]: what learner/policy carries, pi-hat^m or (with a ``planner``, ParamImit+R)
+        the observer's plan."""
+        if self.planner is None:
+            return self.learner.pi_hat
+        # planned once per fit (the node publishes it and evaluates it)
+        if self._plan is None or self._plan[0] != self.learner.fits:
+            self._plan = (self.learner.fits, self.planner.policy(self.learner))
+        return self._plan[1]
 
     def dynamics(self) -> DynamicsEstimate:
         """The current tau estimate (sparse: ``.dense()`` is [contexts, actions, outcomes])."""
@@ -235,6 +266,8 @@ def _estimate_values(model, report: FitReport | None) -> dict:
 
 
 def _metric_values(evaluation: Evaluation, fitted, T: int, observer_steps: int, reward: float,
-                   mentor_reward: float, report: FitReport | None) -> dict:
-    metrics = evaluation.metrics(fitted, T, observer_steps, reward, mentor_reward, report)
+                   mentor_reward: float, report: FitReport | None,
+                   behaviour: np.ndarray | None = None) -> dict:
+    metrics = evaluation.metrics(fitted, T, observer_steps, reward, mentor_reward, report,
+                                 behaviour)
     return asdict(metrics) | {"value_start_mentor": evaluation.value_start_mentor}
