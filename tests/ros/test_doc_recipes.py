@@ -201,8 +201,9 @@ def test_recipe_runs_as_written(recipe, nodes, ros_context, request, tmp_path):
         return len(others) >= started_nodes
 
     def done() -> bool:
-        return joined() and all(m.policy is not None and (not fits_needed or m.fits and m.fits[-1]["fit"] >= 1)
-                   for m in monitors.values()) and \
+        return joined() and \
+            all(m.policy is not None and (not fits_needed or m.fits and m.fits[-1]["fit"] >= 1)
+                for m in monitors.values()) and \
             all(counter.count for counter in markers.values()) and \
             all(nodes.procs[name].poll() is not None for name in ends_alone)
 
