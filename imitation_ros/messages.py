@@ -16,6 +16,7 @@ row-major; bit i = flag i picked, flags numbered row-major); actions 0..3 = N, E
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -51,10 +52,23 @@ SERVICE_NAMES = (REFIT_SERVICE, SAVE_CHECKPOINT_SERVICE, PUBLISH_DYNAMICS_SERVIC
 
 MENTOR_STATE_LABEL = "step,episode_start,state"
 EXPERIENCE_LABEL = "step,episode_start,state,action"
+#: learner/policy, dense (what earlier bags hold; still decoded): pi_hat [S, A] row-major.
 POLICY_LABELS = ("states", "actions")
+#: learner/policy, compact (what the learner publishes): a (K + 1) x (A + 1) matrix. Row 0 is
+#: (S, the distribution of every state not listed), row i >= 1 (a state, pi_hat at it), the
+#: states strictly increasing: 8 (K + 1)(A + 1) bytes, K the states whose row differs from the
+#: default (docs/scale.md).
+COMPACT_POLICY_LABELS = ("rows", "state,actions")
 #: How far from 1 a distribution in learner/policy or learner/dynamics may sum (rounding only).
 NORMALISED_TOL = 1e-6
+#: learner/dynamics, dense (earlier bags; still decoded): tau [C, A, O] row-major.
 DYNAMICS_LABELS = ("contexts", "actions", "outcomes")
+#: learner/dynamics, compact (what the learner publishes): an N x 2 matrix of (index,
+#: probability) pairs. Row 0 is (C, A) (O = C outcomes); row 1 (R, the probability of each
+#: outcome of a (context, action) row not listed below); then R rows (c * A + a, the probability
+#: of each outcome of row (c, a) not listed below), then (key = (c * A + a) * O + o, tau(o | c,
+#: a)) for each listed outcome; row indices and keys strictly increasing (docs/scale.md).
+COMPACT_DYNAMICS_LABELS = ("entries", "index,probability")
 
 
 class ContractError(ValueError):
@@ -143,6 +157,75 @@ def _decode_float_array(msg, labels, what: str, shape=None) -> np.ndarray:
     if shape is not None and tuple(shape) != sizes:
         raise ContractError("bad_layout", f"{what}: shape {sizes}, expected {tuple(shape)}")
     values = np.array(msg.data, dtype=np.float64).reshape(sizes)
+    _check_distributions(values, what)
+    return values
+
+
+@dataclass(frozen=True, eq=False)
+class CompactPolicy:
+    """An [S, A] policy as its listed rows and one row for every other state: ``states``
+    (sorted int64 [K]), ``rows`` ([K, A]: the policy at them) and ``default`` ([A]). What
+    learner/policy carries and its decoder returns; :meth:`dense` is the full array. Two are
+    equal when their parts are, bit for bit."""
+
+    n_states: int
+    default: np.ndarray
+    states: np.ndarray
+    rows: np.ndarray
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, CompactPolicy) and self.n_states == other.n_states and all(
+            np.array_equal(getattr(self, name), getattr(other, name), equal_nan=True)
+            for name in ("default", "states", "rows"))
+
+    __hash__ = None
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.default)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.n_states, self.n_actions
+
+    @classmethod
+    def uniform(cls, n_states: int, n_actions: int) -> "CompactPolicy":
+        return cls(n_states, np.full(n_actions, 1.0 / n_actions), np.zeros(0, dtype=np.int64),
+                   np.zeros((0, n_actions)))
+
+    @classmethod
+    def of(cls, policy) -> "CompactPolicy":
+        """``policy`` itself if compact, else the dense [S, A] array with every row that is
+        not uniform (1/A, bit for bit) listed: the same policy exactly, in O(S x A)."""
+        if isinstance(policy, CompactPolicy):
+            return policy
+        policy = np.asarray(policy, dtype=np.float64)
+        n_states, n_actions = policy.shape
+        default = np.full(n_actions, 1.0 / n_actions)
+        states = np.flatnonzero((policy != default).any(axis=1))
+        return cls(n_states, default, states, policy[states])
+
+    def rows_at(self, states) -> np.ndarray:
+        """The policy's rows [len(states), A] at ``states``."""
+        states = np.asarray(states, dtype=np.int64)
+        out = np.repeat(self.default[None], len(states), axis=0)
+        if len(self.states):
+            at = np.minimum(np.searchsorted(self.states, states), len(self.states) - 1)
+            listed = self.states[at] == states
+            out[listed] = self.rows[at[listed]]
+        return out
+
+    def dense(self) -> np.ndarray:
+        out = np.repeat(self.default[None], self.n_states, axis=0)
+        out[self.states] = self.rows
+        return out
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        """numpy's view of it is the dense array (``np.asarray``, ``np.array_equal``)."""
+        return self.dense() if dtype is None else self.dense().astype(dtype)
+
+
+def _check_distributions(values: np.ndarray, what: str) -> None:
     if not np.all(np.isfinite(values)):
         raise ContractError("not_finite", f"{what}: probabilities must be finite")
     if np.any(values < 0):
@@ -150,16 +233,164 @@ def _decode_float_array(msg, labels, what: str, shape=None) -> np.ndarray:
     if values.size and not np.allclose(values.sum(axis=-1), 1.0, rtol=0.0, atol=NORMALISED_TOL):
         raise ContractError("not_normalised", f"{what}: the distributions over the last axis "
                                               "must sum to 1")
-    return values
 
 
-def decode_policy(msg, shape: tuple[int, int] | None = None) -> np.ndarray:
-    return _decode_float_array(msg, POLICY_LABELS, POLICY, shape)
+def _decode_compact_policy(msg) -> CompactPolicy:
+    n_rows, width = _check_dims(msg, COMPACT_POLICY_LABELS, POLICY)
+    if n_rows < 1 or width < 2:
+        raise ContractError("bad_layout", f"{POLICY}: {n_rows} x {width}: no header row or no "
+                                          "action")
+    values = np.array(msg.data, dtype=np.float64).reshape(n_rows, width)
+    header, states = values[0, 0], values[1:, 0]
+    if not (np.isfinite(header) and header == int(header) and n_rows - 1 <= header <= 2 ** 53):
+        raise ContractError("bad_value", f"{POLICY}: the number of states must be an integer "
+                                         f">= the {n_rows - 1} listed, got {header}")
+    n_states = int(header)
+    if not (np.all(np.isfinite(states)) and np.all(states == np.floor(states)) and
+            np.all(states >= 0) and np.all(states < n_states) and np.all(np.diff(states) > 0)):
+        raise ContractError("bad_value", f"{POLICY}: the listed states must be integers in "
+                                         f"[0, {n_states}), strictly increasing")
+    _check_distributions(values[:, 1:], POLICY)
+    return CompactPolicy(n_states, values[0, 1:], states.astype(np.int64), values[1:, 1:])
 
 
-def decode_dynamics(msg,
-                    shape: tuple[int, int, int] | None = None) -> np.ndarray:
-    return _decode_float_array(msg, DYNAMICS_LABELS, DYNAMICS, shape)
+def decode_policy(msg, shape: tuple[int, int] | None = None) -> CompactPolicy:
+    """learner/policy in either layout (compact, or the dense one of earlier bags), of
+    ``shape`` (S, A) if given."""
+    if [d.label for d in msg.layout.dim] == list(POLICY_LABELS):
+        policy = CompactPolicy.of(_decode_float_array(msg, POLICY_LABELS, POLICY))
+    else:
+        policy = _decode_compact_policy(msg)
+    if shape is not None and policy.shape != tuple(shape):
+        raise ContractError("bad_layout", f"{POLICY}: shape {policy.shape}, expected "
+                                          f"{tuple(shape)}")
+    return policy
+
+
+@dataclass(frozen=True, eq=False)
+class CompactDynamics:
+    """tau [C, A, O] (O = C) as what differs from one default: ``default`` for every outcome
+    of a row not in ``row_ids``, ``row_defaults`` for the unlisted outcomes of those rows,
+    ``values`` at ``keys``. What learner/dynamics carries and its decoder returns."""
+
+    n_contexts: int
+    n_actions: int
+    default: float
+    row_ids: np.ndarray
+    row_defaults: np.ndarray
+    keys: np.ndarray
+    values: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return self.n_contexts, self.n_actions, self.n_contexts
+
+    @classmethod
+    def of(cls, tau) -> "CompactDynamics":
+        """``tau`` itself if compact; else from anything with ``n_contexts``, ``n_actions``,
+        ``keys``, ``values`` and a per-row ``default`` [C, A] (the learner's estimate), or a
+        dense [C, A, C] array: the same dynamics exactly."""
+        if isinstance(tau, CompactDynamics):
+            return tau
+        if isinstance(tau, np.ndarray) or not hasattr(tau, "keys"):
+            dense = np.asarray(tau, dtype=np.float64)
+            C, A, O = dense.shape
+            if O != C:
+                raise ValueError(f"{C} contexts but {O} outcomes")
+            flat = dense.reshape(C * A, O)
+            row_default = flat[:, 0].copy()
+            keys = np.flatnonzero((flat != row_default[:, None]).ravel())
+            return cls._from_rows(C, A, row_default, keys, dense.ravel()[keys])
+        return cls._from_rows(tau.n_contexts, tau.n_actions, np.asarray(tau.default).ravel(),
+                              np.asarray(tau.keys, dtype=np.int64),
+                              np.asarray(tau.values, dtype=np.float64))
+
+    @classmethod
+    def _from_rows(cls, n_contexts, n_actions, row_default, keys, values) -> "CompactDynamics":
+        n_outcomes = n_contexts
+        with_keys = np.zeros(len(row_default), dtype=bool)
+        with_keys[keys // n_outcomes] = True
+        # the rows without listed outcomes share one default (the prior's); take it from one
+        plain = np.flatnonzero(~with_keys)
+        default = float(row_default[plain[0]] if len(plain) else row_default[0])
+        row_ids = np.flatnonzero(row_default != default)
+        return cls(n_contexts, n_actions, default, row_ids, row_default[row_ids], keys, values)
+
+    def dense(self) -> np.ndarray:
+        C, A = self.n_contexts, self.n_actions
+        out = np.full((C * A, C), self.default)
+        out[self.row_ids] = self.row_defaults[:, None]
+        out.reshape(-1)[self.keys] = self.values
+        return out.reshape(C, A, C)
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        return self.dense() if dtype is None else self.dense().astype(dtype)
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, CompactDynamics) and self.shape == other.shape and \
+            self.default == other.default and all(
+                np.array_equal(getattr(self, name), getattr(other, name))
+                for name in ("row_ids", "row_defaults", "keys", "values"))
+
+    __hash__ = None
+
+
+def _decode_compact_dynamics(msg) -> CompactDynamics:
+    n_rows, width = _check_dims(msg, COMPACT_DYNAMICS_LABELS, DYNAMICS)
+    if n_rows < 2 or width != 2:
+        raise ContractError("bad_layout", f"{DYNAMICS}: {n_rows} x {width}, expected at least "
+                                          "2 x 2")
+    table = np.array(msg.data, dtype=np.float64).reshape(n_rows, 2)
+    (C, A), (R, default) = table[0], table[1]
+    if not all(np.isfinite(x) and x == int(x) and 1 <= x <= 2 ** 31 for x in (C, A)) or \
+            not (np.isfinite(R) and R == int(R) and 0 <= R <= n_rows - 2):
+        raise ContractError("bad_value", f"{DYNAMICS}: the header must be C, A >= 1 and a row "
+                                         "count that fits")
+    C, A, R = int(C), int(A), int(R)
+    rows, keys = table[2:2 + R], table[2 + R:]
+
+    def indices(column, limit, what) -> np.ndarray:
+        if not (np.all(np.isfinite(column)) and np.all(column == np.floor(column)) and
+                np.all(column >= 0) and np.all(column < limit) and np.all(np.diff(column) > 0)):
+            raise ContractError("bad_value", f"{DYNAMICS}: the {what} must be integers in "
+                                             f"[0, {limit}), strictly increasing")
+        return column.astype(np.int64)
+
+    row_ids = indices(rows[:, 0], C * A, "row indices")
+    key_ids = indices(keys[:, 0], C * A * C, "keys")
+    probabilities = np.concatenate([[default], rows[:, 1], keys[:, 1]])
+    if not np.all(np.isfinite(probabilities)):
+        raise ContractError("not_finite", f"{DYNAMICS}: probabilities must be finite")
+    if np.any(probabilities < 0):
+        raise ContractError("negative", f"{DYNAMICS}: probabilities must be >= 0")
+    dynamics = CompactDynamics(C, A, float(default), row_ids, rows[:, 1], key_ids, keys[:, 1])
+    row_default = np.full(C * A, dynamics.default)
+    row_default[row_ids] = dynamics.row_defaults
+    of_row = key_ids // C
+    listed = np.bincount(of_row, minlength=C * A)
+    totals = np.bincount(of_row, weights=dynamics.values, minlength=C * A) + \
+        (C - listed) * row_default
+    if not np.allclose(totals, 1.0, rtol=0.0, atol=NORMALISED_TOL):
+        raise ContractError("not_normalised", f"{DYNAMICS}: the distributions over the "
+                                              "outcomes must sum to 1")
+    return dynamics
+
+
+def decode_dynamics(msg, shape: tuple[int, int, int] | None = None) -> CompactDynamics:
+    """learner/dynamics in either layout (compact, or the dense one of earlier bags), of
+    ``shape`` (C, A, O) if given."""
+    if [d.label for d in msg.layout.dim] == list(DYNAMICS_LABELS):
+        dense = _decode_float_array(msg, DYNAMICS_LABELS, DYNAMICS)
+        if dense.shape[0] != dense.shape[2]:
+            raise ContractError("bad_layout", f"{DYNAMICS}: {dense.shape[0]} contexts but "
+                                              f"{dense.shape[2]} outcomes")
+        dynamics = CompactDynamics.of(dense)
+    else:
+        dynamics = _decode_compact_dynamics(msg)
+    if shape is not None and dynamics.shape != tuple(shape):
+        raise ContractError("bad_layout", f"{DYNAMICS}: shape {dynamics.shape}, expected "
+                                          f"{tuple(shape)}")
+    return dynamics
 
 
 def decode_map(msg) -> np.ndarray:
