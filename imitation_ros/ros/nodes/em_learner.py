@@ -334,7 +334,8 @@ class EMLearner(Node):
         def stream(who: str) -> Stream:
             tracker = getattr(learner, f"{who}_stream")
             return Stream(self.streams[who].topic_name, lambda: (
-                tracker.last_step, len(session.held[who]), self._rejected_by_stream()[who]))
+                tracker.last_step, len(session.held[who]), sum(
+                    n for kind, n in learner.rejected.items() if kind.startswith(f"{who}_"))))
 
         def counters() -> dict[str, int]:
             return {"mentor_gaps": learner.mentor_stream.gaps,
