@@ -44,6 +44,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile
@@ -232,7 +233,9 @@ class EMLearner(Node):
 
         poll.__name__ = "the fit worker's poll"
         poll = guarded(self, poll, self._count_internal_error)
-        self.fit_poll = self.create_timer(FIT_POLL_PERIOD, lambda: poll(None))
+        # (steady: under use_sim_time a /clock that stops, a replay's end, must not hold fits)
+        self.fit_poll = self.create_timer(FIT_POLL_PERIOD, lambda: poll(None),
+                                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.fit_poll.cancel()
         self.start_timer = self.startup = None
         self.started, self.dropped_inactive, self.configured = False, 0, True
