@@ -1,8 +1,10 @@
 # The two commands a newcomer needs: `make demo` (the main job) and `make test`.
-# Both create .venv on first use from requirements.txt (the one place versions are pinned).
+# Both create .venv on first use from requirements.txt (the one place versions are pinned);
+# `make test` adds the optional Ray backend (requirements-ray.txt), `make demo` stays without.
 VENV    := .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
+RAY     := $(VENV)/.installed-ray
 PYTHON  ?= python3
 
 # DDS stays on this machine and on a domain of its own (see README, "Network").
@@ -24,7 +26,11 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 demo: $(STAMP)
 	$(BIN)/imitation-ros launch --mode sync --t-max 5000 --model factored
 
-test: $(STAMP)
+$(RAY): $(STAMP) requirements-ray.txt
+	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements-ray.txt
+	touch $(RAY)
+
+test: $(RAY)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

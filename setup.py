@@ -1,6 +1,7 @@
 """ament_python build of imitation_ros: `colcon build` and `pip install` both use this file.
 
-Third-party versions are pinned in requirements.txt only.
+Third-party versions are pinned in requirements.txt only (the optional Ray extra's in
+requirements-ray.txt).
 """
 
 from glob import glob
@@ -13,7 +14,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=[PACKAGE, f"{PACKAGE}.*"]),
-    package_data={f"{PACKAGE}.domain": ["maps/*.map"]},
+    package_data={f"{PACKAGE}.domain": ["maps/*.map"], f"{PACKAGE}.experiments": ["tuned.json"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
@@ -22,6 +23,8 @@ setup(
         (f"share/{PACKAGE}/maps", glob(f"{PACKAGE}/domain/maps/*.map")),
     ],
     install_requires=["setuptools"],
+    # `pip install .[ray]`: the experiments' --backend ray (pinned in requirements-ray.txt)
+    extras_require={"ray": ["ray"]},
     zip_safe=True,
     maintainer="imitation_ros developers",
     maintainer_email="imitation-ros@example.invalid",

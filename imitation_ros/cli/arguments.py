@@ -28,14 +28,36 @@ def add_world_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def add_batch_arguments(parser: argparse.ArgumentParser, name: str) -> None:
-    """--out, --force and --workers of a batch experiment writing results.json and
-    ``name``.png."""
+    """--out, --force, --workers, --backend and --address of a batch experiment writing
+    results.json and ``name``.png."""
     parser.add_argument("--out", type=Path, default=Path(f"results/{name}"),
                         help=f"output directory for results.json and {name}.png")
     parser.add_argument("--force", action="store_true",
                         help=f"overwrite the results.json and {name}.png already in --out")
+    add_backend_arguments(parser)
+
+
+def add_backend_arguments(parser: argparse.ArgumentParser) -> None:
+    """--workers, --backend and --address: where a sweep's independent runs go
+    (:mod:`imitation_ros.experiments.dispatch`)."""
+    from imitation_ros.experiments.dispatch import BACKENDS
     parser.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1,
-                        help="worker processes (default: all cores)")
+                        help="worker processes, or CPUs of the Ray instance --backend ray "
+                             "starts (default: all cores)")
+    parser.add_argument("--backend", choices=BACKENDS, default="local",
+                        help="run on local processes (default) or on Ray (pip install .[ray])")
+    parser.add_argument("--address", default=None, metavar="ADDR",
+                        help="with --backend ray: the running Ray cluster to join (host:port "
+                             "or 'auto'); without it a loopback-only local instance is started")
+
+
+def add_tuned_argument(parser: argparse.ArgumentParser) -> None:
+    """--tuned: the tuned settings an experiment runs its methods with (docs/tuning.md)."""
+    from imitation_ros.experiments.tuned import NO_TUNING, TUNED_FILE
+    parser.add_argument("--tuned", default=str(TUNED_FILE), metavar="FILE",
+                        help="the settings `experiment tune` chose for each method (default: the "
+                             f"committed tuning); '{NO_TUNING}': every method's built-in "
+                             "defaults")
 
 
 def batch_outputs(name: str) -> tuple[str, ...]:

@@ -8,6 +8,7 @@ import argparse
 from imitation_ros import settings
 from imitation_ros.cli.arguments import (
     add_batch_arguments,
+    add_tuned_argument,
     add_world_arguments,
     batch_outputs,
     check_output_directory,
@@ -22,7 +23,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
     settings.add_flag(parser, "model", choices=(*settings.MODELS, "both"), default="both")
     add_world_arguments(parser)
     add_batch_arguments(parser, "fig2a")
-    for name in ("epsilon_start", "epsilon_end", "epsilon_half_life", "em_n_iter", "em_tol"):
+    add_tuned_argument(parser)
+    for name in ("epsilon_start", "epsilon_end", "epsilon_half_life"):
+        # (None: the tuned value of the model's ParamImit method, else the table's default)
+        settings.add_flag(parser, name, default=None,
+                          help=f"{settings.get(name).help} (default: as tuned, see --tuned; "
+                               f"untuned {settings.default(name)!r})")
+    for name in ("em_n_iter", "em_tol"):
         settings.add_flag(parser, name)
 
 

@@ -7,6 +7,7 @@ import argparse
 
 from imitation_ros.cli.arguments import (
     add_batch_arguments,
+    add_tuned_argument,
     add_world_arguments,
     batch_outputs,
     check_output_directory,
@@ -21,6 +22,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help=f"comma-separated method ids (default: all: {','.join(METHODS)})")
     add_world_arguments(parser)
     add_batch_arguments(parser, "fig2b")
+    add_tuned_argument(parser)
 
 
 def _method_list(text: str) -> tuple[str, ...]:

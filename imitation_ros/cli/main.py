@@ -23,6 +23,9 @@ COMMANDS = [
     (("experiment", "fig2b"), "fig2b",
      "the paper's Fig. 2b: ParamImit against exploration and learning-from-observation "
      "baselines"),
+    (("experiment", "tune"), "tune",
+     "the same tuning budget for every Fig. 2b method on seeds the figures never report on; "
+     "writes the settings fig2a and fig2b read"),
     (("launch",), "launch",
      "run the ROS 2 system (mentor_sim, observer_agent, em_learner, recorder) over DDS"),
     (("bag", "repair"), "bag_repair",

@@ -1,20 +1,25 @@
 """`imitation-ros experiment fig2a`: the paper's Fig. 2a (and, with the factored model, Fig. 3b).
 
 T grows from 0 to t_max in steps of ``step``; after each phase the learner refits on all data so
-far. Every run is seeded and independent; runs are spread over the machine's cores.
+far. Every run is seeded and independent; runs go to a backend (:mod:`.dispatch`: the machine's
+cores, or Ray). Each model's observer explores with the epsilon schedule tuned for its ParamImit
+method (:mod:`.tuned`) unless the command line gives one.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor
 
-from tqdm import tqdm
-
-from imitation_ros.config import MODELS, EMSettings, ProtocolConfig, epsilon_schedule
+from imitation_ros import settings
+from imitation_ros.config import MODELS, EMSettings, ProtocolConfig
+from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.gridmap import load_map
+from imitation_ros.experiments import tuned
+from imitation_ros.experiments.dispatch import Backend
+from imitation_ros.experiments.fig2b import PARAMIMIT
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.experiments.summary import mean_interval
 from imitation_ros.learning.em import ImitationEM
@@ -32,24 +37,48 @@ CURVES = ("pi_error", "pi_error_visited", "tau_error", "tau_error_visited", "rew
           "fit_seconds", "em_iterations")
 
 
+EPSILON_FIELDS = ("start", "end", "half_life")
+
+
 def config_from_args(args) -> ProtocolConfig:
-    """The protocol of the command line's settings (see :mod:`imitation_ros.cli.fig2a`)."""
+    """The protocol of the command line's settings (see :mod:`imitation_ros.cli.fig2a`); its
+    epsilon schedule is the table's defaults where no flag gives a field."""
     kwargs = {}
     if args.map_file is not None:
         kwargs["map_text"] = load_map(args.map_file).text
     em = EMSettings(n_iter=args.em_n_iter, tol=args.em_tol)
+    epsilon = model_schedules(args, ("",), {})[""]
     return ProtocolConfig(slip=args.slip, t_max=args.t_max, step=args.refit_every,
-                          seed=args.seed, epsilon=epsilon_schedule(args), em=em, **kwargs)
+                          seed=args.seed, epsilon=epsilon, em=em, **kwargs)
+
+
+def model_schedules(args, models, chosen: dict[str, dict]) -> dict[str, EpsilonSchedule]:
+    """model -> its observer's schedule: a field from the command line if given, else the one
+    tuned for the model's ParamImit method, else the table's default."""
+    method_of = {model: method for method, model in PARAMIMIT.items()}
+    schedules = {}
+    for model in models:
+        tuned_fields = chosen.get(method_of.get(model), {})
+        fields = {}
+        for f in EPSILON_FIELDS:
+            name, given = f"epsilon_{f}", getattr(args, f"epsilon_{f}")
+            fields[f] = given if given is not None else \
+                tuned_fields.get(name, settings.default(name))
+        schedules[model] = EpsilonSchedule(**fields)
+    return schedules
 
 
 def main(args) -> int:
     """Run every run of every model, write results.json and fig2a.png, print the summary."""
+    chosen, tuning = tuned.for_report(args.tuned, args.seed)
     config = config_from_args(args)
     models = MODELS if args.model == "both" else (args.model,)
     started = time.perf_counter()
-    results = run_experiment(config, models, args.runs, workers=args.workers)
+    results = run_experiment(config, models, args.runs, Backend.from_args(args),
+                             schedules=model_schedules(args, models, chosen))
     results["wall_seconds"] = time.perf_counter() - started
     results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
+    results["config"]["tuning"] = tuning
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     from imitation_ros.experiments.plots import plot_fig2a
@@ -60,46 +89,48 @@ def main(args) -> int:
     return 0
 
 
-def _one_run(task) -> tuple[str, int, list[PhaseMetrics]]:
+def run_task(task: tuple[dict, str, int]) -> tuple[str, int, list[PhaseMetrics]]:
+    """One run of a (config as a dict, model, run) task: what a backend runs."""
     config_dict, model, run_index = task
     config = ProtocolConfig.from_dict(config_dict)
     return model, run_index, ImitationRun(config, model, run_index).run_all()
 
 
-def run_experiment(config: ProtocolConfig, models, runs: int, workers: int = 1,
-                   progress: bool = True) -> dict:
-    """All runs of all models; returns the results.json content (without wall time)."""
+def run_experiment(config: ProtocolConfig, models, runs: int, backend: Backend = Backend(),
+                   progress: bool = True,
+                   schedules: dict[str, EpsilonSchedule] | None = None) -> dict:
+    """All runs of all models (each with its epsilon schedule in ``schedules``, else
+    ``config``'s); returns the results.json content (without wall time)."""
     mdp = config.mdp()
     mentor = Mentor.solve(mdp, config.value_tol)
-    tasks = [(config.to_dict(), model, r) for model in models for r in range(runs)]
+    schedules = {model: (schedules or {}).get(model, config.epsilon) for model in models}
+    tasks = [(dataclasses.replace(config, epsilon=schedules[model]).to_dict(), model, r)
+             for model in models for r in range(runs)]
     curves: dict[str, list] = {model: [None] * runs for model in models}
-    bar = tqdm(total=len(tasks), desc="fig2a runs", unit="run", disable=not progress)
-    if workers > 1 and len(tasks) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
-            for model, r, curve in pool.map(_one_run, tasks):
-                curves[model][r] = curve
-                bar.update()
-    else:
-        for task in tasks:
-            model, r, curve = _one_run(task)
-            curves[model][r] = curve
-            bar.update()
-    bar.close()
-    return collect_results(config, mdp, mentor, curves)
+    for model, r, curve in backend.map(run_task, tasks, desc="fig2a runs", progress=progress):
+        curves[model][r] = curve
+    results = collect_results(config, mdp, mentor, curves, schedules)
+    results["config"].update(backend.describe())
+    return results
 
 
 def collect_results(config: ProtocolConfig, mdp, mentor: Mentor,
-                    curves: dict[str, list[list[PhaseMetrics]]]) -> dict:
-    """The results.json content of the runs' curves (model -> one list of metrics per run)."""
+                    curves: dict[str, list[list[PhaseMetrics]]],
+                    schedules: dict[str, EpsilonSchedule] | None = None) -> dict:
+    """The results.json content of the runs' curves (model -> one list of metrics per run);
+    each model records its observer's epsilon schedule (``schedules``, else ``config``'s)."""
     runs = len(next(iter(curves.values())))
+    schedules = schedules or {}
     results = {
-        "config": {**config.to_dict(), "runs": runs, "models": list(curves)},
+        "config": {**{k: v for k, v in config.to_dict().items() if k != "epsilon"},
+                   "runs": runs, "models": list(curves)},
         "mentor_value_start": float(mentor.values[mdp.start_state]),
         "uniform_error": {model: uniform_errors(mdp, mentor, model) for model in curves},
         "models": {},
     }
     for model, model_curves in curves.items():
-        entry = {"T": [p.T for p in model_curves[0]]}
+        entry = {"T": [p.T for p in model_curves[0]],
+                 "epsilon_schedule": dataclasses.asdict(schedules.get(model, config.epsilon))}
         for name in CURVES:
             entry[name] = mean_interval([[getattr(p, name) for p in curve]
                                          for curve in model_curves])

@@ -24,30 +24,39 @@ Runs give the mean and a 95% Student-t interval.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from imitation_ros import settings
+from imitation_ros.baselines import SEARCH_SPACES as BASELINE_SPACES
 from imitation_ros.baselines import make_agent
 from imitation_ros.config import ProtocolConfig
+from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, load_map, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
+from imitation_ros.experiments import tuned
+from imitation_ros.experiments.dispatch import Backend
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.experiments.summary import mean_interval
 from imitation_ros.seeding import component_rng
 
 #: ParamImit's two models (the core's ImitationRun model names).
 PARAMIMIT = {"paramimit": "unfactored", "paramimit_factored": "factored"}
+#: The values the tuning protocol may try for ParamImit's settings (the observer's epsilon
+#: schedule; the core's defaults are among them), as :data:`imitation_ros.baselines.SEARCH_SPACES`
+#: declares the baselines'.
+PARAMIMIT_SPACE = {"epsilon_half_life": (250.0, 500.0, 750.0, 1000.0, 1500.0, 2000.0, 3000.0),
+                   "epsilon_end": (0.01, 0.02, 0.05, 0.1)}
+SEARCH_SPACES = {**BASELINE_SPACES, **{method: PARAMIMIT_SPACE for method in PARAMIMIT}}
 #: Methods that watch the mentor and get the ParamImit budget.
 IMITATION = ("bco", "implicit_imitation", *PARAMIMIT)
 #: Every method, in the figure's order (the mentor last, as in the paper).
@@ -80,6 +89,9 @@ class Fig2bConfig:
     imitation_steps: int = 4_000
     block: int = 200
     methods: tuple[str, ...] = METHODS
+    #: method -> the settings that replace its defaults (as its ``hyperparameters`` name them;
+    #: the tuned ones, see :mod:`imitation_ros.experiments.tune`)
+    method_settings: dict = field(default_factory=dict)
 
     def __post_init__(self):
         unknown = [m for m in self.methods if m not in METHODS]
@@ -105,10 +117,18 @@ class Fig2bConfig:
         return {"phase1": self.phase1_steps, "phase2": self.phase2_steps,
                 "learning_in_phase2": method != "mentor"}
 
-    def protocol_config(self) -> ProtocolConfig:
-        """The core protocol's settings for ParamImit (its defaults for exploration and EM)."""
+    def protocol_config(self, method: str = "paramimit") -> ProtocolConfig:
+        """The core protocol's settings for a ParamImit method: its defaults for exploration
+        and EM, but for the epsilon schedule's fields in ``method_settings``."""
+        chosen = self.method_settings.get(method, {})
+        unknown = set(chosen) - set(PARAMIMIT_SPACE)
+        if unknown:
+            raise UserError(f"{method} has no setting {', '.join(sorted(unknown))}")
+        epsilon = dataclasses.replace(EpsilonSchedule(), **{
+            k.removeprefix("epsilon_"): v for k, v in chosen.items()})
         return ProtocolConfig(map_text=self.map_text, slip=self.slip, gamma=self.gamma,
-                              t_max=self.imitation_steps, step=self.block, seed=self.seed)
+                              t_max=self.imitation_steps, step=self.block, seed=self.seed,
+                              epsilon=epsilon)
 
 
 def block_rewards(rewards: np.ndarray, gamma: float, block: int) -> tuple[float, float]:
@@ -139,7 +159,7 @@ class _RecordingRun(ImitationRun):
 def run_paramimit(config: Fig2bConfig, method: str, run: int) -> tuple[np.ndarray, dict]:
     """The paper's protocol for ``imitation_steps``, then the frozen observer for phase 2."""
     mdp, mentor = _world(config.map_text, config.slip, config.gamma)
-    protocol = config.protocol_config()
+    protocol = config.protocol_config(method)
     imitation = _RecordingRun(protocol, PARAMIMIT[method], run, mdp=mdp, mentor=mentor)
     for _ in range(protocol.t_max // protocol.step):
         imitation.phase()
@@ -158,7 +178,7 @@ def run_baseline(config: Fig2bConfig, method: str, run: int) -> tuple[np.ndarray
     world = "mentor" if method == "mentor" else "observer"
     env = GridEnvironment(mdp, component_rng(config.seed, world, run))
     agent = make_agent(method, mdp, component_rng(config.seed, "baseline", run),
-                       mentor_actions=mentor.actions)
+                       mentor_actions=mentor.actions, **config.method_settings.get(method, {}))
     mentor_env = GridEnvironment(mdp, component_rng(config.seed, "mentor", run))
     total, learn_until = steps["phase1"] + steps["phase2"], steps["phase1"]
     if steps["learning_in_phase2"]:
@@ -192,35 +212,31 @@ def run_one(config: Fig2bConfig, method: str, run: int) -> dict:
             "seconds": time.process_time() - started}
 
 
-def _task(args):
-    config_dict, method, run = args
+def run_task(task: tuple[dict, str, int]) -> dict:
+    """:func:`run_one` of a (config as a dict, method, run) task: what a backend runs."""
+    config_dict, method, run = task
     config_dict = {**config_dict, "methods": tuple(config_dict["methods"])}
     return run_one(Fig2bConfig(**config_dict), method, run)
 
 
-def run_experiment(config: Fig2bConfig, workers: int = 1, progress: bool = True) -> dict:
+def slowest_first(methods) -> list[str]:
+    """``methods`` with the slowest first (keeps every worker busy to the end)."""
+    return sorted(methods, key=lambda m: SLOWEST_FIRST.index(m)
+                  if m in SLOWEST_FIRST else len(SLOWEST_FIRST))
+
+
+def run_experiment(config: Fig2bConfig, backend: Backend = Backend(),
+                   progress: bool = True) -> dict:
     """Every run of every method; returns the results.json content."""
-    order = sorted(config.methods, key=lambda m: SLOWEST_FIRST.index(m)
-                   if m in SLOWEST_FIRST else len(SLOWEST_FIRST))
-    tasks = [(asdict(config), m, r) for m in order for r in range(config.runs)]
+    tasks = [(asdict(config), m, r) for m in slowest_first(config.methods)
+             for r in range(config.runs)]
     outcomes: dict[str, list] = {m: [None] * config.runs for m in config.methods}
     started = time.perf_counter()
-    bar = tqdm(total=len(tasks), desc="fig2b runs", unit="run", disable=not progress)
-    if workers > 1 and len(tasks) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
-            for future in as_completed([pool.submit(_task, t) for t in tasks]):
-                out = future.result()
-                outcomes[out["method"]][out["run"]] = out
-                bar.update()
-    else:
-        for task in tasks:
-            out = _task(task)
-            outcomes[out["method"]][out["run"]] = out
-            bar.update()
-    bar.close()
+    for out in backend.map(run_task, tasks, desc="fig2b runs", progress=progress):
+        outcomes[out["method"]][out["run"]] = out
     mdp, mentor = _world(config.map_text, config.slip, config.gamma)
     results = {"config": {**asdict(config), "methods": list(config.methods), "metric": METRIC,
-                          "workers": workers,
+                          **backend.describe(),
                           "wall_seconds": time.perf_counter() - started,
                           "mentor_value_start": float(mentor.values[mdp.start_state])},
                "methods": {}}
@@ -240,18 +256,22 @@ def run_experiment(config: Fig2bConfig, workers: int = 1, progress: bool = True)
 
 
 # -- command line ---------------------------------------------------------------------------
-def config_from_args(args) -> Fig2bConfig:
-    """The experiment of the command line's settings (see :mod:`imitation_ros.cli.fig2b`)."""
+def config_from_args(args, chosen: dict[str, dict]) -> Fig2bConfig:
+    """The experiment of the command line's settings (see :mod:`imitation_ros.cli.fig2b`) with
+    the ``chosen`` settings of each method (:func:`imitation_ros.experiments.tuned.for_report`)."""
     kwargs = {"map_text": load_map(args.map_file).text} if args.map_file is not None else {}
     return Fig2bConfig(slip=args.slip, seed=args.seed, runs=args.runs, methods=args.methods,
+                       method_settings={m: s for m, s in chosen.items() if m in args.methods},
                        **kwargs)
 
 
 def main(args) -> int:
     """Run every method, write results.json and fig2b.png, print the summary table."""
-    config = config_from_args(args)
-    results = run_experiment(config, workers=args.workers)
+    chosen, tuning = tuned.for_report(args.tuned, args.seed)
+    config = config_from_args(args, chosen)
+    results = run_experiment(config, Backend.from_args(args))
     results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
+    results["config"]["tuning"] = tuning
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     plot_fig2b(results, args.out / "fig2b.png")

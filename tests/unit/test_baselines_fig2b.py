@@ -7,6 +7,7 @@ import pytest
 
 from imitation_ros.cli.main import main
 from imitation_ros.errors import UserError
+from imitation_ros.experiments.dispatch import Backend
 from imitation_ros.experiments.fig2b import (
     METHODS,
     Fig2bConfig,
@@ -40,8 +41,8 @@ def test_runs_are_seeded_and_reproducible():
 
 def test_pool_and_single_process_agree():
     config = Fig2bConfig(**SHORT, methods=("boltzmann", "bco", "mentor"))
-    serial = run_experiment(config, workers=1, progress=False)
-    pooled = run_experiment(config, workers=2, progress=False)
+    serial = run_experiment(config, Backend("local", 1), progress=False)
+    pooled = run_experiment(config, Backend("local", 2), progress=False)
     for method in config.methods:
         assert serial["methods"][method]["runs"] == pooled["methods"][method]["runs"]
 

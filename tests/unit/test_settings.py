@@ -67,9 +67,10 @@ def test_launch_flags_default_to_the_table():
 
 def test_experiment_flags_default_to_the_table():
     defaults = _defaults(["experiment", "fig2a"])
-    for name in ("t_max", "refit_every", "slip", "seed", "epsilon_start", "epsilon_end",
-                 "epsilon_half_life", "em_n_iter", "em_tol"):
+    for name in ("t_max", "refit_every", "slip", "seed", "em_n_iter", "em_tol"):
         assert defaults[name] == settings.default(name), name
+    for name in ("epsilon_start", "epsilon_end", "epsilon_half_life"):
+        assert defaults[name] is None, name     # the tuned value, else the table's (test_tune)
     assert _defaults(["experiment", "fig2b"])["slip"] == settings.default("slip")
 
 
