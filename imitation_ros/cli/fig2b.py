@@ -18,14 +18,17 @@ from imitation_ros.cli.arguments import (
 def configure(parser: argparse.ArgumentParser) -> None:
     from imitation_ros.experiments.fig2b import METHODS
     parser.add_argument("--runs", type=positive_int, default=10, help="runs per method (10)")
-    parser.add_argument("--methods", type=_method_list, default=METHODS,
+    parser.add_argument("--methods", type=method_list, default=METHODS,
                         help=f"comma-separated method ids (default: all: {','.join(METHODS)})")
     add_world_arguments(parser)
     add_batch_arguments(parser, "fig2b")
     add_tuned_argument(parser)
+    parser.add_argument("--update", action="store_true",
+                        help="run only --methods and keep the other methods of the results.json "
+                             "in --out (made with the same seed, runs, world and tuning)")
 
 
-def _method_list(text: str) -> tuple[str, ...]:
+def method_list(text: str) -> tuple[str, ...]:
     from imitation_ros.experiments.fig2b import METHODS
     methods = tuple(m.strip() for m in text.split(",") if m.strip())
     unknown = [m for m in methods if m not in METHODS]
@@ -37,6 +40,6 @@ def _method_list(text: str) -> tuple[str, ...]:
 
 
 def run(args) -> int:
-    check_output_directory(args.out, batch_outputs("fig2b"), args.force)
+    check_output_directory(args.out, batch_outputs("fig2b"), args.force or args.update)
     from imitation_ros.experiments.fig2b import main
     return main(args)

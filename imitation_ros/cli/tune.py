@@ -12,10 +12,10 @@ from imitation_ros.cli.arguments import add_backend_arguments, check_output_file
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
-    from imitation_ros.cli.fig2b import _method_list
+    from imitation_ros.cli.fig2b import method_list
     from imitation_ros.experiments.fig2b import METHODS
     from imitation_ros.experiments.tune import BUDGET, RUNS, TUNING_SEED
-    parser.add_argument("--methods", type=_method_list, default=METHODS,
+    parser.add_argument("--methods", type=method_list, default=METHODS,
                         help=f"comma-separated method ids (default: all: {','.join(METHODS)})")
     parser.add_argument("--budget", type=positive_int, default=BUDGET,
                         help=f"configurations per method ({BUDGET})")

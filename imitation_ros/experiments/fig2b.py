@@ -265,13 +265,62 @@ def config_from_args(args, chosen: dict[str, dict]) -> Fig2bConfig:
                        **kwargs)
 
 
+#: What two runs must share for their methods to sit in one results.json (``--update``).
+SHARED = ("map_text", "slip", "gamma", "seed", "runs", "phase1_steps", "phase2_steps",
+          "imitation_steps", "block", "map_name")
+
+
+def settings_used(method: str, hyperparameters: dict) -> dict:
+    """The settings a run of ``method`` used, by the names of its search space."""
+    if method in PARAMIMIT:
+        return {f"epsilon_{k}": v for k, v in hyperparameters["epsilon"].items()}
+    return hyperparameters
+
+
+def check_mergeable(previous: dict, config: Fig2bConfig, recorded: dict,
+                    chosen: dict[str, dict]) -> None:
+    """--update: ``previous`` results.json was made as a run of ``config`` will be, and each
+    method it keeps ran with the ``chosen`` settings (the tuned file's)."""
+    expected = {**asdict(config), **recorded}
+    differ = [k for k in SHARED if previous["config"].get(k) != expected.get(k)]
+    if differ:
+        raise UserError(f"--update: results.json was made with another {', '.join(differ)}; "
+                        "run every method again instead")
+    for method, entry in previous["methods"].items():
+        wanted = chosen.get(method, {})
+        used = settings_used(method, entry["hyperparameters"])
+        if method not in config.methods and any(used.get(k) != v for k, v in wanted.items()):
+            raise UserError(f"--update: {method} ran with other settings than --tuned gives it; "
+                            "add it to --methods")
+
+
+def merge_results(previous: dict, results: dict) -> dict:
+    """``results`` with the methods of ``previous`` it did not run (the same experiment: every
+    run is seeded, so a method's runs do not depend on which other methods ran)."""
+    methods = {**previous["methods"], **results["methods"]}
+    order = [m for m in METHODS if m in methods] + [m for m in methods if m not in METHODS]
+    config = {**results["config"], "methods": order,
+              "updated": list(results["methods"]),
+              "wall_seconds": previous["config"]["wall_seconds"]
+              + results["config"]["wall_seconds"]}
+    return {**results, "config": config, "methods": {m: methods[m] for m in order}}
+
+
 def main(args) -> int:
-    """Run every method, write results.json and fig2b.png, print the summary table."""
+    """Run every method (with --update: only --methods, keeping the others of --out's
+    results.json), write results.json and fig2b.png, print the summary table."""
     chosen, tuning = tuned.for_report(args.tuned, args.seed)
     config = config_from_args(args, chosen)
+    recorded = {"map_name": args.map_file.stem if args.map_file else "FlagWorld",
+                "tuning": tuning}
+    previous = None
+    if args.update and (args.out / "results.json").exists():
+        previous = json.loads((args.out / "results.json").read_text())
+        check_mergeable(previous, config, recorded, chosen)
     results = run_experiment(config, Backend.from_args(args))
-    results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
-    results["config"]["tuning"] = tuning
+    results["config"].update(recorded)
+    if previous is not None:
+        results = merge_results(previous, results)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     plot_fig2b(results, args.out / "fig2b.png")

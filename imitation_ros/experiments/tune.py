@@ -63,8 +63,7 @@ def default_settings(method: str, config: Fig2bConfig) -> dict:
     """The values of ``method``'s searched settings in its defaults."""
     space = SEARCH_SPACES[method]
     if method in PARAMIMIT:
-        schedule = config.protocol_config(method).epsilon
-        values = {f"epsilon_{k}": v for k, v in asdict(schedule).items()}
+        values = config.protocol_config(method).parameters()     # by setting name
     else:
         mdp = config.mdp()
         values = make_agent(method, mdp, np.random.default_rng(0),

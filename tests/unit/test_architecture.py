@@ -100,6 +100,7 @@ sys.exit(main(sys.argv[1:]))
 
 
 @pytest.mark.parametrize("words", [["experiment", "fig2a"], ["experiment", "fig2b"],
+                                   ["experiment", "tune"],
                                    ["learn"], ["bag", "info"], ["bag", "repair"],
                                    ["bag", "plot"], ["launch"]])
 def test_every_commands_help_needs_no_ros(words):

@@ -28,6 +28,8 @@
   * ``python -m benchmarks ...`` (any of this venv's pythons): its ``--help`` runs, every flag is
     in it and every ``--only`` area is a benchmarks/bench_<area>.py.
   * ``python -m pytest ... PATHS``: the paths exist.
+  * ``pip install -r FILE`` / ``pip install '.[EXTRA]'``: FILE exists, EXTRA is one of setup.py's
+    extras_require.
   * ``export``/``unset`` of ``ROS_AUTOMATIC_DISCOVERY_RANGE`` or ``ROS_DOMAIN_ID``: a valid value.
   * Any other program fails the test: add a rule here first.
 
@@ -338,6 +340,21 @@ def check_python(args: list[str]) -> None:
         pytest.fail(f"python -m {module}: no rule for it in this test")
 
 
+def check_pip(args: list[str]) -> None:
+    assert args[:1] == ["install"] and len(args) >= 2, f"pip {shlex.join(args)}: no rule for it"
+    setup = (REPO / "setup.py").read_text()
+    extras = set(re.findall(r'"(\w+)":', re.search(r"extras_require=\{(.*?)\}", setup).group(1)))
+    words = iter(args[1:])
+    for word in words:
+        if word == "-r":
+            path = next(words, "")
+            assert (REPO / path).is_file(), f"pip install -r {path}: no such file"
+        elif word.startswith(".[") and word.endswith("]"):
+            assert set(word[2:-1].split(",")) <= extras, f"pip install {word}: no such extra"
+        else:
+            pytest.fail(f"pip install {word}: no rule for it in this test")
+
+
 def check_variable(words: list[str]) -> None:
     for assignment in words[1:]:
         name, _, value = assignment.partition("=")
@@ -385,6 +402,8 @@ def test_shell_command(words, tmp_path):
         check_python(args)
     elif name in ("export", "unset"):
         check_variable(words)
+    elif name == "pip":
+        check_pip(args)
     else:
         pytest.fail(f"{shlex.join(words)}: no rule for {name!r} in this test (see its docstring)")
 

@@ -129,3 +129,24 @@ def test_update_adds_methods_tuned_the_same_way(tmp_path, capsys):
     capsys.readouterr()
     assert main([*common, "--methods", "bco", "--update", "--slip", "0.2"]) == 2
     assert "another budget" in capsys.readouterr().err
+
+
+def test_fig2b_update_reruns_only_the_methods_whose_settings_changed(tmp_path, capsys):
+    before, after = tmp_path / "before.json", tmp_path / "after.json"
+    before.write_text(json.dumps({"seed": 9, "budget": {}, "methods": {}}))
+    after.write_text(json.dumps({"seed": 9, "budget": {}, "methods": {
+        "bco": {"chosen": {"refit_every": 400}}}}))
+    out = tmp_path / "b"
+    common = ["experiment", "fig2b", "--runs", "1", "--workers", "1", "--out", str(out)]
+    assert main([*common, "--methods", "bco,mentor", "--tuned", str(before)]) == 0
+    first = json.loads((out / "results.json").read_text())
+    capsys.readouterr()
+    assert main([*common, "--methods", "mentor", "--update", "--tuned", str(after)]) == 2
+    assert "bco ran with other settings" in capsys.readouterr().err
+    assert main([*common, "--methods", "bco", "--update", "--tuned", str(after),
+                 "--slip", "0.2"]) == 2
+    assert main([*common, "--methods", "bco", "--update", "--tuned", str(after)]) == 0
+    merged = json.loads((out / "results.json").read_text())
+    assert list(merged["methods"]) == ["bco", "mentor"] and merged["config"]["updated"] == ["bco"]
+    assert merged["methods"]["bco"]["hyperparameters"]["refit_every"] == 400
+    assert merged["methods"]["mentor"] == first["methods"]["mentor"]
