@@ -36,7 +36,7 @@ import numpy as np
 from imitation_ros import settings
 from imitation_ros.baselines import SEARCH_SPACES as BASELINE_SPACES
 from imitation_ros.baselines import make_agent
-from imitation_ros.config import ProtocolConfig
+from imitation_ros.config import PROTOCOL_PARAMETERS, ProtocolConfig
 from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
@@ -271,10 +271,16 @@ SHARED = ("map_text", "slip", "gamma", "seed", "runs", "phase1_steps", "phase2_s
 
 
 def settings_used(method: str, hyperparameters: dict) -> dict:
-    """The settings a run of ``method`` used, by the names of its search space."""
-    if method in PARAMIMIT:
-        return {f"epsilon_{k}": v for k, v in hyperparameters["epsilon"].items()}
-    return hyperparameters
+    """The settings a run of ``method`` used, by the names of its search space (ParamImit's
+    nested protocol options by their setting names)."""
+    if method not in PARAMIMIT:
+        return hyperparameters
+    used = {}
+    for path, name in PROTOCOL_PARAMETERS.items():
+        parent, _, leaf = path.rpartition(".")
+        if leaf in hyperparameters.get(parent, {}):
+            used[name] = hyperparameters[parent][leaf]
+    return used
 
 
 def check_mergeable(previous: dict, config: Fig2bConfig, recorded: dict,

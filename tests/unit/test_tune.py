@@ -9,7 +9,13 @@ import pytest
 from imitation_ros.cli.main import main
 from imitation_ros.errors import UserError
 from imitation_ros.experiments import tuned
-from imitation_ros.experiments.fig2b import METHODS, SEARCH_SPACES, Fig2bConfig, run_one
+from imitation_ros.experiments.fig2b import (
+    METHODS,
+    SEARCH_SPACES,
+    Fig2bConfig,
+    run_one,
+    settings_used,
+)
 from imitation_ros.experiments.tune import BUDGET, TUNING_SEED, candidates, default_settings, tune
 from support import REPO
 
@@ -82,9 +88,7 @@ def test_the_committed_tuning_and_figures_keep_the_rule():
         assert results["config"]["tuning"]["seed"] == committed["seed"]
     for method, entry in fig2b["methods"].items():
         chosen = committed["methods"].get(method, {}).get("chosen", {})
-        used = entry["hyperparameters"]
-        if method.startswith("paramimit"):
-            used = {f"epsilon_{k}": v for k, v in used["epsilon"].items()}
+        used = settings_used(method, entry["hyperparameters"])
         assert {k: used[k] for k in chosen} == chosen, method
     for model, entry in fig2a["models"].items():
         method = {"unfactored": "paramimit", "factored": "paramimit_factored"}[model]
