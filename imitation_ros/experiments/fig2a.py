@@ -36,7 +36,7 @@ CURVES = ("pi_error", "pi_error_visited", "tau_error", "tau_error_visited", "rew
           "mentor_reward", "log_likelihood", "value_start", "value_start_greedy", "epsilon",
           "fit_seconds", "em_iterations")
 
-
+#: The fields of the observer's epsilon schedule (flags and settings ``epsilon_<field>``).
 EPSILON_FIELDS = ("start", "end", "half_life")
 
 
@@ -47,25 +47,27 @@ def config_from_args(args) -> ProtocolConfig:
     if args.map_file is not None:
         kwargs["map_text"] = load_map(args.map_file).text
     em = EMSettings(n_iter=args.em_n_iter, tol=args.em_tol)
-    epsilon = model_schedules(args, ("",), {})[""]
+    epsilon = schedule_from_args(args, {})
     return ProtocolConfig(slip=args.slip, t_max=args.t_max, step=args.refit_every,
                           seed=args.seed, epsilon=epsilon, em=em, **kwargs)
 
 
+def schedule_from_args(args, tuned_fields: dict) -> EpsilonSchedule:
+    """Each field from its flag if given, else from ``tuned_fields`` (by setting name), else
+    the table's default."""
+    fields = {}
+    for f in EPSILON_FIELDS:
+        name, given = f"epsilon_{f}", getattr(args, f"epsilon_{f}")
+        fields[f] = given if given is not None else tuned_fields.get(name, settings.default(name))
+    return EpsilonSchedule(**fields)
+
+
 def model_schedules(args, models, chosen: dict[str, dict]) -> dict[str, EpsilonSchedule]:
-    """model -> its observer's schedule: a field from the command line if given, else the one
-    tuned for the model's ParamImit method, else the table's default."""
+    """model -> its observer's schedule, with the settings ``chosen`` for its ParamImit
+    method where no flag gives a field."""
     method_of = {model: method for method, model in PARAMIMIT.items()}
-    schedules = {}
-    for model in models:
-        tuned_fields = chosen.get(method_of.get(model), {})
-        fields = {}
-        for f in EPSILON_FIELDS:
-            name, given = f"epsilon_{f}", getattr(args, f"epsilon_{f}")
-            fields[f] = given if given is not None else \
-                tuned_fields.get(name, settings.default(name))
-        schedules[model] = EpsilonSchedule(**fields)
-    return schedules
+    return {model: schedule_from_args(args, chosen.get(method_of[model], {}))
+            for model in models}
 
 
 def main(args) -> int:
