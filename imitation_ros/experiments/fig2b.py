@@ -306,7 +306,8 @@ def merge_results(previous: dict, results: dict) -> dict:
     methods = {**previous["methods"], **results["methods"]}
     order = [m for m in METHODS if m in methods] + [m for m in methods if m not in METHODS]
     config = {**results["config"], "methods": order,
-              "updated": list(results["methods"]),
+              "updated": [*(m for m in previous["config"].get("updated", [])
+                            if m not in results["methods"]), *results["methods"]],
               "wall_seconds": previous["config"]["wall_seconds"]
               + results["config"]["wall_seconds"]}
     return {**results, "config": config, "methods": {m: methods[m] for m in order}}
