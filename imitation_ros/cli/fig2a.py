@@ -29,7 +29,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         settings.add_flag(parser, name, default=None,
                           help=f"{settings.get(name).help} (default: as tuned, see --tuned; "
                                f"untuned {settings.default(name)!r})")
-    for name in ("em_n_iter", "em_tol"):
+    for name in ("em_n_iter", "em_tol", "observer_policy", "plan_known", "plan_support"):
         settings.add_flag(parser, name)
 
 

@@ -13,7 +13,7 @@ import json
 import time
 
 from imitation_ros import settings
-from imitation_ros.config import MODELS, EMSettings, ProtocolConfig
+from imitation_ros.config import MODELS, EMSettings, ProtocolConfig, plan_settings
 from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.gridmap import load_map
@@ -34,7 +34,7 @@ from imitation_ros.learning.statistics import TransitionCounts
 #: The curves written to results.json (each as mean / lo / hi over runs).
 CURVES = ("pi_error", "pi_error_visited", "tau_error", "tau_error_visited", "reward",
           "mentor_reward", "log_likelihood", "value_start", "value_start_greedy", "epsilon",
-          "fit_seconds", "em_iterations")
+          "fit_seconds", "em_iterations", "converged")
 
 #: The fields of the observer's epsilon schedule (flags and settings ``epsilon_<field>``).
 EPSILON_FIELDS = ("start", "end", "half_life")
@@ -49,7 +49,8 @@ def config_from_args(args) -> ProtocolConfig:
     em = EMSettings(n_iter=args.em_n_iter, tol=args.em_tol)
     epsilon = schedule_from_args(args, {})
     return ProtocolConfig(slip=args.slip, t_max=args.t_max, step=args.refit_every,
-                          seed=args.seed, epsilon=epsilon, em=em, **kwargs)
+                          seed=args.seed, epsilon=epsilon, em=em, plan=plan_settings(args),
+                          **kwargs)
 
 
 def schedule_from_args(args, tuned_fields: dict) -> EpsilonSchedule:
@@ -63,10 +64,12 @@ def schedule_from_args(args, tuned_fields: dict) -> EpsilonSchedule:
 
 
 def model_schedules(args, models, chosen: dict[str, dict]) -> dict[str, EpsilonSchedule]:
-    """model -> its observer's schedule, with the settings ``chosen`` for its ParamImit
-    method where no flag gives a field."""
-    method_of = {model: method for method, model in PARAMIMIT.items()}
-    return {model: schedule_from_args(args, chosen.get(method_of[model], {}))
+    """model -> its observer's schedule, with the settings ``chosen`` for the ParamImit method
+    of the model and --observer-policy where no flag gives a field."""
+    method_of = {(model, own.get("observer_policy", "imitate")): method
+                 for method, (model, own) in PARAMIMIT.items()}
+    return {model: schedule_from_args(args, chosen.get(method_of[(model, args.observer_policy)],
+                                                       {}))
             for model in models}
 
 
@@ -136,6 +139,9 @@ def collect_results(config: ProtocolConfig, mdp, mentor: Mentor,
         for name in CURVES:
             entry[name] = mean_interval([[getattr(p, name) for p in curve]
                                          for curve in model_curves])
+        fits = [p.converged for curve in model_curves for p in curve[1:]]
+        entry["em_fits"] = {"fits": len(fits), "converged": int(sum(fits)),
+                            "converged_share": sum(fits) / len(fits) if fits else 1.0}
         results["models"][model] = entry
     return results
 

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from imitation_ros import settings
 from imitation_ros.cli.main import main
 from imitation_ros.errors import UserError
 from imitation_ros.experiments import tuned
@@ -92,12 +93,13 @@ def test_the_committed_tuning_and_figures_keep_the_rule():
     assert fig2a["config"]["seed"] == tuned.REPORTING_SEED
     for model, entry in fig2a["models"].items():
         method = {"unfactored": "paramimit", "factored": "paramimit_factored"}[model]
-        chosen = committed["methods"][method]["chosen"]
-        # (a figure made before the tuning has the schedule in its config: it stands if the
-        # tuning kept it)
         schedule = entry.get("epsilon_schedule", fig2a["config"].get("epsilon"))
-        assert {f"epsilon_{k}": v for k, v in schedule.items()
-                if f"epsilon_{k}" in chosen} == chosen, model
+        used = {f"epsilon_{k}": v for k, v in schedule.items()}
+        if fig2a["config"].get("tuning"):
+            chosen = committed["methods"][method]["chosen"]
+            assert {k: used[k] for k in chosen} == chosen, model
+        else:       # a figure that records no tuning ran with the table's defaults
+            assert used == {k: settings.default(k) for k in used}, model
 
 
 def test_fig2a_and_fig2b_run_with_the_tuned_settings(tmp_path):
