@@ -18,15 +18,23 @@ When to refit, every ``refit_every`` mentor steps:
 
 from __future__ import annotations
 
-from dataclasses import asdict
+import copy
+from dataclasses import asdict, replace
 
 import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.learning.checkpoint import restore_checkpoint
+from imitation_ros.learning.em import DynamicsEstimate
 from imitation_ros.learning.evaluation import Evaluation
-from imitation_ros.learning.learner import FitReport, ImitationLearner
+from imitation_ros.learning.learner import (
+    FitJob,
+    FitReport,
+    Fitted,
+    ImitationLearner,
+    LearnerState,
+)
 from imitation_ros.learning.reward_informed import RewardInformedPlanner
 from imitation_ros.messages import Experience, MentorState
 from imitation_ros.seeding import component_rng
@@ -57,6 +65,8 @@ class LearnerSession:
         self.held_steps: dict[str, set[int]] = {"mentor": set(), "observer": set()}
         self.held_in_a_row = {"mentor": False, "observer": False}
         self.reward = self.mentor_reward = 0.0
+        #: fits started and not finished yet
+        self.unfinished = 0
 
     # -- evidence ------------------------------------------------------------------------------
     def reject(self, who: str, kind: str) -> None:
@@ -123,9 +133,26 @@ class LearnerSession:
 
     def fit(self) -> dict:
         """Refit now; return the fit's diagnostic values. Then release held messages."""
-        report = self.learner.fit()
-        T = self.target if self.sync else self.learner.mentor_stream.last_step
-        values = self.values(T, report)
+        return self.finish_fit(self.start_fit().run())
+
+    def start_fit(self, keep_state: bool = False) -> "PendingFit":
+        """Start the refit that is due: what it fits (a copy of the counts), its seed and the
+        intake's diagnostic values are fixed now, and the session goes on at once (sync mode:
+        the held messages of the next phase are taken). The fit itself is
+        :meth:`PendingFit.run`, which may run in another thread while the session takes more
+        messages; :meth:`finish_fit` installs it. Fits finish in the order they started.
+        ``keep_state``: keep the learner's state as of now too, so that the fit's
+        :meth:`PendingFit.learner_state` is what the learner was just after it (a checkpoint)."""
+        learner = self.learner
+        T = self.target if self.sync else learner.mentor_stream.last_step
+        job = learner.start_fit()
+        self.unfinished += 1
+        pending = PendingFit(job, self._intake_values(T, learner.fits + self.unfinished), T,
+                             max(learner.observer_stream.last_step or 0, 0), self.reward,
+                             self.mentor_reward,
+                             # with a planner, evaluated as it finishes (around its plan)
+                             self.evaluation if self.planner is None else None,
+                             learner.to_state() if keep_state else None)
         self.reward = self.mentor_reward = 0.0
         self.target = (T // self.refit_every + 1) * self.refit_every
         if self.sync:
@@ -137,14 +164,40 @@ class LearnerSession:
                 for msg in held:
                     if msg.step <= self.target:
                         feed(msg)
-        return values
+        return pending
+
+    def finish_fit(self, pending: "PendingFit") -> dict:
+        """Make a run :class:`PendingFit`'s estimate the learner's; return its diagnostic
+        values."""
+        report = self.learner.finish_fit(pending.fitted)
+        self.unfinished -= 1
+        if self.planner is not None:
+            # planned on the counts the fit saw, whatever came since (as an inline fit would)
+            fitted = copy.copy(self.learner)
+            fitted.stats = pending.fitted.stats
+            self._plan = (self.learner.fits, self.planner.policy(fitted))
+            if self.evaluation is not None:
+                pending.values |= _metric_values(self.evaluation, fitted, pending.T,
+                                                 pending.observer_steps, pending.reward,
+                                                 pending.mentor_reward, report, self._plan[1])
+        return pending.values
 
     def values(self, T: int = 0, report: FitReport | None = None) -> dict:
         """Diagnostic values of the current estimate (``report`` None: before any fit)."""
         learner = self.learner
+        values = self._intake_values(T, learner.fits) | _estimate_values(learner.model, report)
+        if self.evaluation is not None:
+            values |= _metric_values(self.evaluation, learner, T,
+                                     max(learner.observer_stream.last_step or 0, 0),
+                                     self.reward, self.mentor_reward, report, self.policy())
+        return values
+
+    def _intake_values(self, T: int, fit: int) -> dict:
+        """The diagnostic values of what the streams brought so far."""
+        learner = self.learner
         mentor, observer = learner.mentor_stream, learner.observer_stream
-        values = {
-            "fit": learner.fits, "T": T,
+        return {
+            "fit": fit, "T": T,
             "mentor_step": -1 if mentor.last_step is None else mentor.last_step,
             "observer_step": -1 if observer.last_step is None else observer.last_step,
             "n_mentor": learner.stats.n_mentor, "n_observer": learner.stats.n_observer,
@@ -155,19 +208,7 @@ class LearnerSession:
             "mentor_held": len(self.held["mentor"]), "observer_held": len(self.held["observer"]),
             "rejected": sum(learner.rejected.values()),
             **{f"rejected_{kind}": n for kind, n in sorted(learner.rejected.items())},
-            "em_iterations": 0 if report is None else report.iterations,
-            "converged": True if report is None else report.converged,
-            "log_likelihood": learner.model.log_likelihood_,
-            "objective": learner.model.objective_,
-            "fit_seconds": 0.0 if report is None else report.seconds,
         }
-        if self.evaluation is not None:
-            steps = max(observer.last_step or 0, 0)
-            metrics = self.evaluation.metrics(learner, T, steps, self.reward, self.mentor_reward,
-                                              report, self.policy())
-            values.update(asdict(metrics))
-            values["value_start_mentor"] = self.evaluation.value_start_mentor
-        return values
 
     def policy(self) -> np.ndarray:
         """[S, A]: what learner/policy carries, pi-hat^m or (with a ``planner``, ParamImit+R)
@@ -179,6 +220,54 @@ class LearnerSession:
             self._plan = (self.learner.fits, self.planner.policy(self.learner))
         return self._plan[1]
 
-    def dynamics(self) -> np.ndarray:
-        """The current tau estimate, dense [contexts, actions, outcomes]."""
-        return self.learner.model.tau_.dense()
+    def dynamics(self) -> DynamicsEstimate:
+        """The current tau estimate (sparse: ``.dense()`` is [contexts, actions, outcomes])."""
+        return self.learner.model.tau_
+
+
+class PendingFit:
+    """A refit :meth:`LearnerSession.start_fit` started: :meth:`run` fits (and evaluates) on
+    what was fixed then, touching nothing of the session, so it may run in a worker thread;
+    then ``fitted`` and ``values`` (the fit's diagnostic values) are set."""
+
+    def __init__(self, job: FitJob, intake: dict, T: int, observer_steps: int, reward: float,
+                 mentor_reward: float, evaluation: Evaluation | None,
+                 state: LearnerState | None = None):
+        self.job, self.intake, self.T, self.observer_steps = job, intake, T, observer_steps
+        self.reward, self.mentor_reward, self.evaluation = reward, mentor_reward, evaluation
+        self.state = state
+        self.fitted: Fitted | None = None
+        self.values: dict = {}
+
+    def learner_state(self) -> LearnerState:
+        """The learner's state just after this fit (started with ``keep_state``), whatever it
+        took since: what a learner fitting inline would have checkpointed."""
+        return replace(self.state, fits=self.intake["fit"], model=self.fitted.model.to_state())
+
+    def run(self) -> "PendingFit":
+        fitted = self.job.run()
+        report = fitted.report()
+        values = self.intake | _estimate_values(fitted.model, report)
+        if self.evaluation is not None:
+            values |= _metric_values(self.evaluation, fitted, self.T, self.observer_steps,
+                                     self.reward, self.mentor_reward, report)
+        self.fitted, self.values = fitted, values
+        return self
+
+
+def _estimate_values(model, report: FitReport | None) -> dict:
+    return {
+        "em_iterations": 0 if report is None else report.iterations,
+        "converged": True if report is None else report.converged,
+        "log_likelihood": model.log_likelihood_,
+        "objective": model.objective_,
+        "fit_seconds": 0.0 if report is None else report.seconds,
+    }
+
+
+def _metric_values(evaluation: Evaluation, fitted, T: int, observer_steps: int, reward: float,
+                   mentor_reward: float, report: FitReport | None,
+                   behaviour: np.ndarray | None = None) -> dict:
+    metrics = evaluation.metrics(fitted, T, observer_steps, reward, mentor_reward, report,
+                                 behaviour)
+    return asdict(metrics) | {"value_start_mentor": evaluation.value_start_mentor}
