@@ -27,21 +27,22 @@ from __future__ import annotations
 import functools
 import json
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
 
 from imitation_ros import settings
+from imitation_ros.baselines import SEARCH_SPACES as BASELINE_SPACES
 from imitation_ros.baselines import make_agent
-from imitation_ros.config import ProtocolConfig
+from imitation_ros.config import PROTOCOL_PARAMETERS, ProtocolConfig
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import flagworld, load_map, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
+from imitation_ros.experiments import tuned
+from imitation_ros.experiments.dispatch import Backend
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.experiments.summary import mean_interval
 from imitation_ros.seeding import component_rng
@@ -56,6 +57,17 @@ PARAMIMIT: dict[str, tuple[str, dict]] = {
     "paramimit_r": ("unfactored", PLAN_SETTINGS),
     "paramimit_r_factored": ("factored", PLAN_SETTINGS),
 }
+#: The values the tuning protocol may try for the ParamImit methods' settings (by setting
+#: name; each method's defaults are among them), as :data:`imitation_ros.baselines.SEARCH_SPACES`
+#: declares the baselines': ParamImit's epsilon schedule, and ParamImit+R's with its planner's.
+PARAMIMIT_SPACE = {"epsilon_half_life": (250.0, 500.0, 750.0, 1000.0, 1500.0, 2000.0, 3000.0),
+                   "epsilon_end": (0.01, 0.02, 0.05, 0.1)}
+PARAMIMIT_R_SPACE = {"epsilon_half_life": (250.0, 500.0, 1000.0, 2000.0),
+                     "epsilon_end": (0.0, 0.01, 0.05), "plan_known": (1.0, 2.0, 3.0, 5.0, 10.0),
+                     "plan_support": (3, 5, 10, 20)}
+SEARCH_SPACES = {**BASELINE_SPACES,
+                 **{method: PARAMIMIT_R_SPACE if own.get("observer_policy") == "plan"
+                    else PARAMIMIT_SPACE for method, (_, own) in PARAMIMIT.items()}}
 #: Methods that watch the mentor and get the ParamImit budget.
 IMITATION = ("bco", "implicit_imitation", *PARAMIMIT)
 #: Every method, in the figure's order (the mentor last, as in the paper).
@@ -88,6 +100,9 @@ class Fig2bConfig:
     imitation_steps: int = 4_000
     block: int = 200
     methods: tuple[str, ...] = METHODS
+    #: method -> the settings that replace its defaults (as its ``hyperparameters`` name them;
+    #: the tuned ones, see :mod:`imitation_ros.experiments.tune`)
+    method_settings: dict = field(default_factory=dict)
 
     def __post_init__(self):
         unknown = [m for m in self.methods if m not in METHODS]
@@ -114,11 +129,13 @@ class Fig2bConfig:
                 "learning_in_phase2": method != "mentor"}
 
     def protocol_config(self, method: str = "paramimit") -> ProtocolConfig:
-        """The core protocol's settings for a ParamImit method (the core's defaults for
-        exploration and EM, with the method's own settings of :data:`PARAMIMIT`)."""
+        """The core protocol's settings for a ParamImit method: the core's defaults for
+        exploration and EM, with the method's own settings of :data:`PARAMIMIT` and then its
+        ``method_settings`` (by setting name)."""
         base = ProtocolConfig(map_text=self.map_text, slip=self.slip, gamma=self.gamma,
                               t_max=self.imitation_steps, step=self.block, seed=self.seed)
-        return base.with_settings(PARAMIMIT[method][1])
+        return base.with_settings({**PARAMIMIT[method][1],
+                                   **self.method_settings.get(method, {})})
 
 
 def block_rewards(rewards: np.ndarray, gamma: float, block: int) -> tuple[float, float]:
@@ -170,7 +187,7 @@ def run_baseline(config: Fig2bConfig, method: str, run: int) -> tuple[np.ndarray
     world = "mentor" if method == "mentor" else "observer"
     env = GridEnvironment(mdp, component_rng(config.seed, world, run))
     agent = make_agent(method, mdp, component_rng(config.seed, "baseline", run),
-                       mentor_actions=mentor.actions)
+                       mentor_actions=mentor.actions, **config.method_settings.get(method, {}))
     mentor_env = GridEnvironment(mdp, component_rng(config.seed, "mentor", run))
     total, learn_until = steps["phase1"] + steps["phase2"], steps["phase1"]
     if steps["learning_in_phase2"]:
@@ -204,35 +221,31 @@ def run_one(config: Fig2bConfig, method: str, run: int) -> dict:
             "seconds": time.process_time() - started}
 
 
-def _task(args):
-    config_dict, method, run = args
+def run_task(task: tuple[dict, str, int]) -> dict:
+    """:func:`run_one` of a (config as a dict, method, run) task: what a backend runs."""
+    config_dict, method, run = task
     config_dict = {**config_dict, "methods": tuple(config_dict["methods"])}
     return run_one(Fig2bConfig(**config_dict), method, run)
 
 
-def run_experiment(config: Fig2bConfig, workers: int = 1, progress: bool = True) -> dict:
+def slowest_first(methods) -> list[str]:
+    """``methods`` with the slowest first (keeps every worker busy to the end)."""
+    return sorted(methods, key=lambda m: SLOWEST_FIRST.index(m)
+                  if m in SLOWEST_FIRST else len(SLOWEST_FIRST))
+
+
+def run_experiment(config: Fig2bConfig, backend: Backend = Backend(),
+                   progress: bool = True) -> dict:
     """Every run of every method; returns the results.json content."""
-    order = sorted(config.methods, key=lambda m: SLOWEST_FIRST.index(m)
-                   if m in SLOWEST_FIRST else len(SLOWEST_FIRST))
-    tasks = [(asdict(config), m, r) for m in order for r in range(config.runs)]
+    tasks = [(asdict(config), m, r) for m in slowest_first(config.methods)
+             for r in range(config.runs)]
     outcomes: dict[str, list] = {m: [None] * config.runs for m in config.methods}
     started = time.perf_counter()
-    bar = tqdm(total=len(tasks), desc="fig2b runs", unit="run", disable=not progress)
-    if workers > 1 and len(tasks) > 1:
-        with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
-            for future in as_completed([pool.submit(_task, t) for t in tasks]):
-                out = future.result()
-                outcomes[out["method"]][out["run"]] = out
-                bar.update()
-    else:
-        for task in tasks:
-            out = _task(task)
-            outcomes[out["method"]][out["run"]] = out
-            bar.update()
-    bar.close()
+    for out in backend.map(run_task, tasks, desc="fig2b runs", progress=progress):
+        outcomes[out["method"]][out["run"]] = out
     mdp, mentor = _world(config.map_text, config.slip, config.gamma)
     results = {"config": {**asdict(config), "methods": list(config.methods), "metric": METRIC,
-                          "workers": workers,
+                          **backend.describe(),
                           "wall_seconds": time.perf_counter() - started,
                           "mentor_value_start": float(mentor.values[mdp.start_state])},
                "methods": {}}
@@ -252,13 +265,17 @@ def run_experiment(config: Fig2bConfig, workers: int = 1, progress: bool = True)
         seconds = [r["seconds"] for r in runs]
         entry["seconds"] = {"total": float(np.sum(seconds)), "per_run": float(np.mean(seconds))}
         results["methods"][method] = entry
-    results["comparisons"] = {ref: paired_comparisons(results["methods"], ref)
-                              for ref in COMPARED_WITH if ref in results["methods"]}
+    results["comparisons"] = comparisons(results["methods"])
     return results
 
 
 #: The methods every other one is compared with (paired over the runs, Holm-corrected).
 COMPARED_WITH = ("paramimit", "paramimit_factored", "paramimit_r", "paramimit_r_factored")
+
+
+def comparisons(entries: dict) -> dict:
+    """The paired tests of every method against each of :data:`COMPARED_WITH` that ran."""
+    return {ref: paired_comparisons(entries, ref) for ref in COMPARED_WITH if ref in entries}
 
 
 def holm(p_values) -> np.ndarray:
@@ -299,18 +316,79 @@ def paired_comparisons(entries: dict, reference: str, alpha: float = 0.05) -> di
 
 
 # -- command line ---------------------------------------------------------------------------
-def config_from_args(args) -> Fig2bConfig:
-    """The experiment of the command line's settings (see :mod:`imitation_ros.cli.fig2b`)."""
+def config_from_args(args, chosen: dict[str, dict]) -> Fig2bConfig:
+    """The experiment of the command line's settings (see :mod:`imitation_ros.cli.fig2b`) with
+    the ``chosen`` settings of each method (:func:`imitation_ros.experiments.tuned.for_report`)."""
     kwargs = {"map_text": load_map(args.map_file).text} if args.map_file is not None else {}
     return Fig2bConfig(slip=args.slip, seed=args.seed, runs=args.runs, methods=args.methods,
+                       method_settings={m: s for m, s in chosen.items() if m in args.methods},
                        **kwargs)
 
 
+#: What two runs must share for their methods to sit in one results.json (``--update``).
+SHARED = ("map_text", "slip", "gamma", "seed", "runs", "phase1_steps", "phase2_steps",
+          "imitation_steps", "block", "map_name")
+
+
+def settings_used(method: str, hyperparameters: dict) -> dict:
+    """The settings a run of ``method`` used, by the names of its search space (ParamImit's
+    nested protocol options by their setting names)."""
+    if method not in PARAMIMIT:
+        return hyperparameters
+    used = {}
+    for path, name in PROTOCOL_PARAMETERS.items():
+        parent, _, leaf = path.rpartition(".")
+        if leaf in hyperparameters.get(parent, {}):
+            used[name] = hyperparameters[parent][leaf]
+    return used
+
+
+def check_mergeable(previous: dict, config: Fig2bConfig, recorded: dict,
+                    chosen: dict[str, dict]) -> None:
+    """--update: ``previous`` results.json was made as a run of ``config`` will be, and each
+    method it keeps ran with the ``chosen`` settings (the tuned file's)."""
+    expected = {**asdict(config), **recorded}
+    differ = [k for k in SHARED if previous["config"].get(k) != expected.get(k)]
+    if differ:
+        raise UserError(f"--update: results.json was made with another {', '.join(differ)}; "
+                        "run every method again instead")
+    for method, entry in previous["methods"].items():
+        wanted = chosen.get(method, {})
+        used = settings_used(method, entry["hyperparameters"])
+        if method not in config.methods and any(used.get(k) != v for k, v in wanted.items()):
+            raise UserError(f"--update: {method} ran with other settings than --tuned gives it; "
+                            "add it to --methods")
+
+
+def merge_results(previous: dict, results: dict) -> dict:
+    """``results`` with the methods of ``previous`` it did not run (the same experiment: every
+    run is seeded, so a method's runs do not depend on which other methods ran)."""
+    methods = {**previous["methods"], **results["methods"]}
+    order = [m for m in METHODS if m in methods] + [m for m in methods if m not in METHODS]
+    config = {**results["config"], "methods": order,
+              "updated": [*(m for m in previous["config"].get("updated", [])
+                            if m not in results["methods"]), *results["methods"]],
+              "wall_seconds": previous["config"]["wall_seconds"]
+              + results["config"]["wall_seconds"]}
+    merged = {m: methods[m] for m in order}
+    return {**results, "config": config, "methods": merged, "comparisons": comparisons(merged)}
+
+
 def main(args) -> int:
-    """Run every method, write results.json and fig2b.png, print the summary table."""
-    config = config_from_args(args)
-    results = run_experiment(config, workers=args.workers)
-    results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
+    """Run every method (with --update: only --methods, keeping the others of --out's
+    results.json), write results.json and fig2b.png, print the summary table."""
+    chosen, tuning = tuned.for_report(args.tuned, args.seed)
+    config = config_from_args(args, chosen)
+    recorded = {"map_name": args.map_file.stem if args.map_file else "FlagWorld",
+                "tuning": tuning}
+    previous = None
+    if args.update and (args.out / "results.json").exists():
+        previous = json.loads((args.out / "results.json").read_text())
+        check_mergeable(previous, config, recorded, chosen)
+    results = run_experiment(config, Backend.from_args(args))
+    results["config"].update(recorded)
+    if previous is not None:
+        results = merge_results(previous, results)
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "results.json").write_text(json.dumps(results, indent=1) + "\n")
     plot_fig2b(results, args.out / "fig2b.png")
