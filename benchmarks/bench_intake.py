@@ -148,7 +148,8 @@ def live(rate: float, steps: int, refit_every: int, directory: Path) -> dict:
     marks: list[tuple[int, float]] = []
     try:
         learner = procs.start("em_learner", node_command(
-            "em_learner", "-p", "mode:=free", "-p", f"refit_every:={refit_every}"))
+            "em_learner", "-p", "mode:=free", "-p", f"refit_every:={refit_every}",
+            "-p", "min_subscribers:=1"))                   # (the watcher)
         raw = procs.start("raw_counter", [sys.executable, "-c", RAW_COUNTER, str(refit_every),
                                           str(steps)])
         if not watcher.spin_until(lambda: watcher.monitor.fits, WAIT, procs.alive):

@@ -305,7 +305,7 @@ def flooded_free(rate: float, seconds: float, directory: Path) -> dict:
     procs, watcher = Processes(directory), Watcher(stream=False)
     try:
         procs.start("em_learner", node_command("em_learner", "-p", "mode:=free", "-p",
-                                               "refit_every:=100"))
+                                               "refit_every:=100", "-p", "min_subscribers:=1"))
         procs.start("flooder", flooder(seconds + WAIT))
         if not watcher.spin_until(lambda: watcher.monitor.fits, WAIT, procs.alive):
             raise RuntimeError("em_learner did not start")

@@ -176,7 +176,8 @@ def test_recipe_runs_as_written(recipe, nodes, ros_context, request, tmp_path):
         graph = rclpy.create_node("recipe_graph", context=context)
         request.addfinalizer(graph.destroy_node)
     ours.add(graph.get_name())
-    started_nodes = sum(1 for c in recipe if c.kind == "node")
+    # (a replayer may end before it is seen: it is waited for to end instead)
+    started_nodes = sum(1 for c in recipe if c.kind == "node" and c.node != "replayer")
     names, ends_alone = [], set()
     for index, command in enumerate(c for c in recipe if c.kind != "lifecycle"):
         name = f"{index}_{command.node or command.kind}"
@@ -184,6 +185,13 @@ def test_recipe_runs_as_written(recipe, nodes, ros_context, request, tmp_path):
         if command.kind == "launch" or command.node == "replayer":
             ends_alone.add(name)
         nodes.start(name, command.argv(bag), cwd=tmp_path)
+        if command.node == "em_learner":
+            # a reader opens the learner's terminal first; the learner waits for no one, and a
+            # sync run of the shipped map is over in seconds: the monitor must hear it by then
+            monitor = monitors[command.namespace]
+            assert spin_until(executor, lambda: monitor.count_publishers(
+                monitor.resolve_topic_name(messages.DIAGNOSTICS)) > 0, WAIT, nodes.alive), \
+                nodes.describe()
 
     def alive() -> bool:
         return all(p.poll() is None or (name in ends_alone and p.returncode == 0)
@@ -195,8 +203,8 @@ def test_recipe_runs_as_written(recipe, nodes, ros_context, request, tmp_path):
     fits_needed = 1 if any(c.node == "mentor_sim" for c in recipe) else 0
 
     def joined() -> bool:
-        """Every node the recipe started is in the graph: it runs rclpy and takes SIGINT as a
-        stop (still importing, it would die of it)."""
+        """Every node the recipe started to run until stopped is in the graph: it runs rclpy
+        and takes SIGINT as a stop (still importing, it would die of it)."""
         others = [n for n, _ in graph.get_node_names_and_namespaces() if n not in ours]
         return len(others) >= started_nodes
 
