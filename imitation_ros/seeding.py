@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 #: The components that draw random numbers; the value is part of each stream's spawn key.
-COMPONENTS = {"mentor": 0, "observer": 1, "learner": 2, "baseline": 3}
+COMPONENTS = {"mentor": 0, "observer": 1, "learner": 2, "baseline": 3, "sensor": 4}
 
 
 def component_rng(seed: int, component: str, run: int = 0) -> np.random.Generator:
