@@ -206,9 +206,10 @@ class ImitationEM:
     # Both work on _Parameters: pi on the visited states, tau at the evidence's keys and rows.
     # Every other row is at the prior's uniform (_without_counts, the arithmetic of a row
     # without counts), so the expanded estimate is the one a dense M-step would give.
-    def _m_step(self, ev: _Evidence, resp: np.ndarray) -> _Parameters:
+    def _m_step(self, ev: _Evidence, weighted: np.ndarray) -> _Parameters:
+        """The MAP parameters of the expected mentor counts ``weighted`` [J, A] (of each mentor
+        pair and action) and the observer's complete counts."""
         A, O = self.n_actions, ev.n_outcomes
-        weighted = ev.mentor_counts[:, None] * resp                       # [J, A]
         key_counts = np.bincount(ev.mentor_key_index.ravel(), weights=weighted.ravel(),
                                  minlength=len(ev.keys)) + ev.observer_key_counts
         row_totals = np.bincount(ev.key_row_index, weights=key_counts, minlength=len(ev.rows))
@@ -226,15 +227,26 @@ class ImitationEM:
                                                                             pi_denom, 1.0), 1 / A)
         return _Parameters(pi, values, default)
 
-    def _e_step(self, ev: _Evidence, params: _Parameters):
-        """Responsibilities, log-likelihood and objective of the parameters."""
+    def _mentor_expectations(self, ev: _Evidence, params: _Parameters):
+        """The expected mentor counts [J, A] and the mentor's log-likelihood: here each pair
+        is observed, so its responsibilities are q(a | s, s')."""
         joint = params.pi[ev.mentor_state_index] * params.values[ev.mentor_key_index]   # [J, A]
         evidence = joint.sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             resp = joint / evidence[:, None]
-            ll = float(np.dot(ev.mentor_counts, np.log(evidence)) +
-                       np.dot(ev.observer_counts, np.log(params.values[ev.observer_key_index])))
-        objective = ll
+            ll = float(np.dot(ev.mentor_counts, np.log(evidence)))
+        return ev.mentor_counts[:, None] * np.nan_to_num(resp), ll
+
+    def _e_step(self, ev: _Evidence, params: _Parameters):
+        """Expected mentor counts, log-likelihood and objective of the parameters."""
+        weighted, ll = self._mentor_expectations(ev, params)
+        with np.errstate(divide="ignore"):
+            ll += float(np.dot(ev.observer_counts,
+                               np.log(params.values[ev.observer_key_index])))
+        return weighted, ll, self._log_prior(ev, params, ll)
+
+    def _log_prior(self, ev: _Evidence, params: _Parameters, objective: float) -> float:
+        """``objective`` (the log-likelihood) plus the Dirichlet priors' part."""
         A, O = self.n_actions, ev.n_outcomes
         with np.errstate(divide="ignore"):
             if self.tau_prior > 0:
@@ -249,7 +261,7 @@ class ImitationEM:
                 objective += self.pi_prior * float(
                     np.sum(np.log(params.pi)) +
                     unvisited * A * np.log(_without_counts(A, self.pi_prior)))
-        return np.nan_to_num(resp), ll, objective
+        return objective
 
     def _expand(self, ev: _Evidence, params: _Parameters) -> tuple[np.ndarray, DynamicsEstimate]:
         """The dense pi [S, A] and the DynamicsEstimate of the parameters."""
@@ -266,20 +278,29 @@ class ImitationEM:
         self._check_stats(stats)
         started = time.perf_counter()
         ev = _Evidence(stats, self.factoring)
+        return self._fit_evidence(ev, ev.mentor_counts, started)
+
+    def _fit_evidence(self, ev: _Evidence, pair_counts: np.ndarray, started: float,
+                      scale: float | None = None) -> "ImitationEM":
+        """EM on ``ev`` from the initialisation: responsibilities (seeded random or uniform)
+        weighted by ``pair_counts`` [J], the (expected) count of each mentor pair, then an
+        M-step. ``scale``: the observations the convergence test divides by (default the
+        evidence's transitions)."""
         J, A = len(ev.mentor_counts), self.n_actions
         if self.init == "random":
             rng = np.random.default_rng(self.random_state)
             resp = rng.dirichlet(np.ones(A), size=J) if J else np.zeros((0, A))
         else:
             resp = np.full((J, A), 1.0 / A)
-        self.monitor_ = ConvergenceMonitor(self.tol, self.n_iter, scale=ev.n_observations)
-        params = self._m_step(ev, resp)
+        self.monitor_ = ConvergenceMonitor(
+            self.tol, self.n_iter, scale=ev.n_observations if scale is None else scale)
+        params = self._m_step(ev, pair_counts[:, None] * resp)
         while True:
-            resp, ll, objective = self._e_step(ev, params)
+            weighted, ll, objective = self._e_step(ev, params)
             self.monitor_.report(objective)
             if self.monitor_.done:
                 break
-            params = self._m_step(ev, resp)
+            params = self._m_step(ev, weighted)
         self.pi_, self.tau_ = self._expand(ev, params)
         self.log_likelihood_, self.objective_ = ll, objective
         self.n_iter_ = self.monitor_.iter

@@ -1,0 +1,312 @@
+"""EM when the mentor is seen through a sensor: forward-backward (Baum-Welch) over its chain.
+
+The mentor's state is hidden behind an observation model P(O_t | S^m_t)
+(:mod:`imitation_ros.domain.sensor`). Within a segment of consecutive frames the hidden chain is
+
+    P(s' | s) = sum_a pi^m(a | s) tau(s' | s, a),
+
+with a flat prior on each segment's first state. The E-step runs forward-backward over every
+segment and gives the expected count of each mentor pair and action,
+
+    E[n(s, a, s')] = sum_t alpha_t(s) pi^m(a|s) tau(s'|s,a) P(o_{t+1}|s') beta_{t+1}(s') / c_{t+1},
+
+which the M-step of :class:`~imitation_ros.learning.em.ImitationEM` takes as it takes today's
+counts times responsibilities (tau tied with the observer's exact counts, pi^m from the mentor's
+expected (s, a) counts). In the factored model the chain runs over full states too: the next
+state is ``successor(s, l')``, so the flags follow from the cell history by the deterministic CPT.
+
+Sparse: the lattice's nodes at frame t are the states the observation allows (those of non-zero
+likelihood; a missing frame allows every state), its edges the pairs between consecutive frames
+that the model allows. The distinct pairs become the evidence's mentor pairs, so the M-step works
+on them as on observed pairs. The recursions are compiled with numba: a step costs O(edges).
+With the exact sensor every frame allows one state, and the fit is today's EM (same
+initialisation, same iterations) up to rounding.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.domain.sensor import Likelihood, Sensor
+from imitation_ros.learning.em import ImitationEM, _Evidence, _Parameters
+from imitation_ros.learning.statistics import TransitionCounts
+
+#: The most states the pair table (states x states int32) is built for: 64 MB.
+MAX_STATES = 4096
+
+
+class MentorObservations:
+    """The mentor's observations in segments of consecutive frames (``None``: a missing frame).
+
+    :meth:`add` follows a stream's step counter: an episode start, or the first frame, opens a
+    segment; a step ahead by more than one fills the steps between with missing frames (they are
+    steps of the chain the sensor said nothing about, not a cut); a step that does not go forward
+    is refused.
+    """
+
+    def __init__(self):
+        self.segments: list[list] = []
+        self.last_step: int | None = None
+
+    def add(self, step: int, observation, episode_start: bool = False) -> None:
+        if self.last_step is not None and step <= self.last_step:
+            raise ValueError(f"step {step} does not follow step {self.last_step}")
+        if episode_start or self.last_step is None:
+            self.segments.append([observation])
+        else:
+            self.segments[-1].extend([None] * (step - self.last_step - 1))
+            self.segments[-1].append(observation)
+        self.last_step = int(step)
+
+    @property
+    def n_frames(self) -> int:
+        return sum(len(segment) for segment in self.segments)
+
+    def frames(self) -> list:
+        """Every frame, segment after segment."""
+        return [o for segment in self.segments for o in segment]
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """The frames' supports and the pairs between them: the nodes of frame t are
+    ``node_state[frame_start[t]:frame_start[t + 1]]`` with likelihoods ``node_like``;
+    ``segment_first[t]`` marks a segment's first frame; ``pairs`` [J, 2] are the distinct
+    (s, s') some edge joins, sorted, and ``pair_table[s * S + s']`` the index of each (-1 none).
+    """
+
+    node_state: np.ndarray
+    node_like: np.ndarray
+    frame_start: np.ndarray
+    segment_first: np.ndarray
+    pairs: np.ndarray
+    pair_table: np.ndarray
+    supports: list[Likelihood]
+    n_states: int
+
+    @property
+    def n_edges(self) -> int:
+        """The lattice's edges: what one forward or backward pass visits."""
+        return int(_count_edges(self.node_state, self.frame_start, self.segment_first,
+                                self.pair_table, self.n_states))
+
+
+def build_lattice(observations: MentorObservations, sensor: Sensor,
+                  factoring: LocationFactoring | None) -> Lattice:
+    """The lattice of ``observations`` under ``sensor`` (see :class:`Lattice`)."""
+    n_states = sensor.n_states
+    if n_states > MAX_STATES:
+        raise ValueError(f"the observed-mentor EM handles up to {MAX_STATES} states, the map "
+                         f"has {n_states}")
+    cache: dict = {}
+    supports, first = [], []
+    for segment in observations.segments:
+        for t, observation in enumerate(segment):
+            key = _cache_key(observation)
+            if key is None:
+                support = sensor.likelihood(observation)
+            elif key not in cache:
+                support = cache[key] = sensor.likelihood(observation)
+            else:
+                support = cache[key]
+            supports.append(support)
+            first.append(t == 0)
+    sizes = np.array([len(s.states) for s in supports], dtype=np.int64)
+    frame_start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    node_state = np.concatenate([s.states for s in supports]) if supports else \
+        np.zeros(0, np.int64)
+    node_like = np.concatenate([s.weights for s in supports]) if supports else np.zeros(0)
+    segment_first = np.array(first, dtype=np.bool_)
+    if factoring is None:
+        picked, n_masks, clearing = np.zeros(1, np.int64), 1, -1
+    else:
+        picked, n_masks, clearing = factoring.picked, factoring.n_masks, \
+            factoring.clearing_location
+    mark = np.zeros(n_states * n_states, dtype=np.bool_)
+    _mark_pairs(node_state, frame_start, segment_first, n_states, factoring is not None,
+                n_masks, picked, clearing, mark)
+    keys = np.flatnonzero(mark)
+    table = np.full(n_states * n_states, -1, dtype=np.int32)
+    table[keys] = np.arange(keys.size, dtype=np.int32)
+    pairs = np.stack(np.divmod(keys, n_states), axis=1).astype(np.int64)
+    return Lattice(node_state.astype(np.int64), node_like.astype(np.float64), frame_start,
+                   segment_first, pairs, table, supports, n_states)
+
+
+def _cache_key(observation):
+    """A hashable key of a discrete observation (a pose is not cached)."""
+    if observation is None or isinstance(observation, (int, np.integer)):
+        return observation if observation is None else ("code", int(observation))
+    return None
+
+
+# -- the compiled recursions ---------------------------------------------------------------------
+@numba.njit(cache=True)
+def _mark_pairs(node_state, frame_start, segment_first, n_states, factored, n_masks, picked,
+                clearing, mark):
+    for t in range(1, len(frame_start) - 1):
+        if segment_first[t]:
+            continue
+        for i in range(frame_start[t - 1], frame_start[t]):
+            s = node_state[i]
+            location, mask = s // n_masks, s % n_masks
+            kept = 0 if location == clearing else mask
+            for j in range(frame_start[t], frame_start[t + 1]):
+                s_next = node_state[j]
+                if factored:
+                    next_location = s_next // n_masks
+                    if s_next != next_location * n_masks + (kept | picked[next_location]):
+                        continue
+                mark[s * n_states + s_next] = True
+
+
+@numba.njit(cache=True)
+def _count_edges(node_state, frame_start, segment_first, pair_table, n_states):
+    edges = 0
+    for t in range(1, len(frame_start) - 1):
+        if segment_first[t]:
+            continue
+        for i in range(frame_start[t - 1], frame_start[t]):
+            for j in range(frame_start[t], frame_start[t + 1]):
+                if pair_table[node_state[i] * n_states + node_state[j]] >= 0:
+                    edges += 1
+    return edges
+
+
+@numba.njit(cache=True)
+def forward_backward(node_state, node_like, frame_start, segment_first, pair_table, n_states,
+                     pair_weight):
+    """Scaled forward-backward on the lattice with the chain's weight ``pair_weight[p]`` of each
+    pair: (alpha, beta, scale, pair_posterior). alpha and beta are per node (alpha * beta is the
+    node's posterior), ``scale[t]`` the frame's normaliser (sum of log scale = log-likelihood),
+    ``pair_posterior[p]`` the expected number of times pair p is crossed."""
+    n_frames = len(frame_start) - 1
+    alpha = np.zeros(len(node_state))
+    beta = np.zeros(len(node_state))
+    scale = np.ones(n_frames)
+    for t in range(n_frames):
+        a, b = frame_start[t], frame_start[t + 1]
+        if segment_first[t]:
+            for j in range(a, b):
+                alpha[j] = node_like[j]
+        else:
+            previous = frame_start[t - 1]
+            for j in range(a, b):
+                s_next = node_state[j]
+                total = 0.0
+                for i in range(previous, a):
+                    p = pair_table[node_state[i] * n_states + s_next]
+                    if p >= 0:
+                        total += alpha[i] * pair_weight[p]
+                alpha[j] = total * node_like[j]
+        total = 0.0
+        for j in range(a, b):
+            total += alpha[j]
+        scale[t] = total
+        if total > 0:
+            for j in range(a, b):
+                alpha[j] /= total
+    posterior = np.zeros(len(pair_weight))
+    for t in range(n_frames - 1, -1, -1):
+        a, b = frame_start[t], frame_start[t + 1]
+        if t == n_frames - 1 or segment_first[t + 1]:
+            for i in range(a, b):
+                beta[i] = 1.0
+            continue
+        c = frame_start[t + 2]
+        norm = scale[t + 1]
+        if norm <= 0:
+            continue
+        for i in range(a, b):
+            s = node_state[i]
+            total = 0.0
+            for j in range(b, c):
+                p = pair_table[s * n_states + node_state[j]]
+                if p >= 0:
+                    term = pair_weight[p] * node_like[j] * beta[j] / norm
+                    total += term
+                    posterior[p] += alpha[i] * term
+            beta[i] = total
+    return alpha, beta, scale, posterior
+
+
+# -- the estimator ---------------------------------------------------------------------------------
+class ObservedImitationEM(ImitationEM):
+    """:class:`ImitationEM` with the mentor seen through ``sensor``: :meth:`fit` takes the
+    observer's counts (their mentor part is not used) and the mentor's
+    :class:`MentorObservations`. Same parameters, same attributes after a fit, plus
+    ``noise_`` (the sensor's noise value used or learned) and ``lattice_``.
+
+    ``learn_noise``: also estimate the sensor's one noise parameter (rho or sigma) by EM,
+    starting from the sensor's value; its support stays that of the initial value.
+    """
+
+    def __init__(self, n_states: int, n_actions: int, sensor: Sensor,
+                 factoring: LocationFactoring | None = None, learn_noise: bool = False,
+                 **options):
+        super().__init__(n_states, n_actions, factoring=factoring, **options)
+        if sensor.n_states != n_states:
+            raise ValueError(f"the sensor is for {sensor.n_states} states, the model for "
+                             f"{n_states}")
+        if learn_noise and sensor.noise_name is None:
+            raise ValueError(f"{type(sensor).__name__} has no noise parameter to learn")
+        self.sensor, self.learn_noise = sensor, learn_noise
+
+    def fit(self, stats: TransitionCounts,
+            observations: MentorObservations) -> "ObservedImitationEM":
+        self._check_stats(stats)
+        started = time.perf_counter()
+        self._sensor = self.sensor
+        self._observations = observations.frames()
+        self.lattice_ = lattice = build_lattice(observations, self.sensor, self.factoring)
+        arrays = stats.to_arrays()
+        n_states = self.n_states
+        pair_keys = lattice.pairs[:, 0] * n_states + lattice.pairs[:, 1]
+        arrays.update(mentor_keys=pair_keys, mentor_counts=np.ones(len(pair_keys), np.int64))
+        ev = _Evidence(TransitionCounts.from_arrays(arrays), self.factoring)
+        # the initial responsibilities are weighted by the pairs' counts under a flat chain
+        # (with the exact sensor: the counts themselves)
+        *_, first_counts = self._run(np.ones(len(pair_keys)))
+        self._fit_evidence(ev, first_counts, started,
+                           scale=float(observations.n_frames + stats.n_observer))
+        self.noise_ = self._sensor.noise
+        return self
+
+    def _run(self, pair_weight: np.ndarray):
+        lattice = self.lattice_
+        like = lattice.node_like if self._sensor is self.sensor else self._node_like
+        return forward_backward(lattice.node_state, like, lattice.frame_start,
+                                lattice.segment_first, lattice.pair_table, self.n_states,
+                                pair_weight)
+
+    def _mentor_expectations(self, ev: _Evidence, params: _Parameters):
+        joint = params.pi[ev.mentor_state_index] * params.values[ev.mentor_key_index]   # [J, A]
+        weight = joint.sum(axis=1)
+        alpha, beta, scale, posterior = self._run(weight)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ll = float(np.sum(np.log(scale)))
+            weighted = np.nan_to_num(posterior[:, None] * joint / weight[:, None])
+        if self.learn_noise:
+            self._update_noise(alpha * beta)
+        return weighted, ll
+
+    def _update_noise(self, node_posterior: np.ndarray) -> None:
+        """The noise's M-step from this E-step's state posteriors; the next E-step uses it."""
+        lattice = self.lattice_
+        starts = lattice.frame_start
+        posteriors = [node_posterior[starts[t]:starts[t + 1]] for t in range(len(starts) - 1)]
+        value = self._sensor.fit_noise(self._observations, lattice.supports, posteriors)
+        self._sensor = self.sensor.with_noise(value)
+        like = []
+        for observation, support in zip(self._observations, lattice.supports):
+            new = self._sensor.likelihood(observation)
+            found = np.searchsorted(new.states, support.states)
+            found = np.clip(found, 0, max(len(new.states) - 1, 0))
+            hit = new.states[found] == support.states
+            like.append(np.where(hit, new.weights[found], 0.0))
+        self._node_like = np.concatenate(like) if like else np.zeros(0)
