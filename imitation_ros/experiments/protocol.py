@@ -40,10 +40,18 @@ class ImitationRun:
         factoring = mdp.factoring() if model == "factored" else None
         self.learner = ImitationLearner(mdp.n_states, mdp.n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
-                                        **asdict(config.em))
+                                        **self.learner_options(), **asdict(config.em))
         self.t = 0
-        self.learner.observe_mentor(0, self.mentor_env.state, episode_start=True)
+        self.observe_mentor(0, self.mentor_env.state, episode_start=True)
         self.learner.observe_observer(0, self.observer_env.state, -1, episode_start=True)
+
+    def learner_options(self) -> dict:
+        """More options of the learner (a subclass's: its sensor)."""
+        return {}
+
+    def observe_mentor(self, t: int, state: int, episode_start: bool = False) -> None:
+        """Hand the learner the mentor's state at ``t`` (here as it is)."""
+        self.learner.observe_mentor(t, state, episode_start=episode_start)
 
     def mentor_step(self) -> tuple[int, float]:
         return self.mentor_env.step(int(self.mentor.actions[self.mentor_env.state]))
@@ -59,7 +67,7 @@ class ImitationRun:
         for _ in range(self.config.step):
             self.t += 1
             state, r = self.mentor_step()
-            self.learner.observe_mentor(self.t, state)
+            self.observe_mentor(self.t, state)
             mentor_reward += r
             state, action, r = self.observer_step()
             self.learner.observe_observer(self.t, state, action)

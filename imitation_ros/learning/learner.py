@@ -15,7 +15,9 @@ import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.domain.sensor import Sensor
 from imitation_ros.learning.em import EMState, ImitationEM
+from imitation_ros.learning.observed import MentorObservations, ObservedImitationEM
 from imitation_ros.learning.statistics import TransitionCounts
 from imitation_ros.messages import NORMALISED_TOL
 
@@ -213,8 +215,13 @@ class ImitationLearner:
 
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None = None,
                  rng: np.random.Generator | None = None,
-                 max_step_jump: int = settings.default("max_step_jump"), **em_options):
+                 max_step_jump: int = settings.default("max_step_jump"),
+                 sensor: Sensor | None = None, **em_options):
         self.n_states, self.n_actions, self.factoring = n_states, n_actions, factoring
+        # with a sensor the mentor arrives as observations (observe_mentor_observation) and
+        # each refit is the forward-backward EM of learning/observed.py
+        self.sensor = sensor
+        self.observations = MentorObservations()
         self.rng = rng if rng is not None else np.random.default_rng()
         self.max_step_jump = max_step_jump
         self.em_options = em_options
@@ -231,6 +238,16 @@ class ImitationLearner:
                            random_state=random_state, **self.em_options)
 
     # -- evidence ------------------------------------------------------------------------------
+    def observe_mentor_observation(self, step: int, observation,
+                                   episode_start: bool = False) -> None:
+        """Feed what the sensor reported of the mentor at ``step`` (None: nothing); steps
+        skipped are missing frames (see :class:`MentorObservations`)."""
+        if self.sensor is None:
+            raise ValueError("the learner has no sensor: feed states with observe_mentor")
+        if observation is not None:
+            self.sensor.likelihood(observation)      # a bad observation fails here, not in fit
+        self.observations.add(step, observation, episode_start)
+
     def observe_mentor(self, step: int, state: int, episode_start: bool = False) -> Admission:
         """Feed one mentor state; the admission says whether it was taken and whether it
         completed a transition."""
@@ -299,7 +316,12 @@ class ImitationLearner:
     def fit(self) -> FitReport:
         """Refit (tau, pi^m) on everything so far, from a fresh seeded initialisation."""
         seed = int(self.rng.integers(2 ** 63 - 1))
-        self.model = self._estimator(random_state=seed).fit(self.stats)
+        if self.sensor is None:
+            self.model = self._estimator(random_state=seed).fit(self.stats)
+        else:
+            self.model = ObservedImitationEM(
+                self.n_states, self.n_actions, self.sensor, factoring=self.factoring,
+                random_state=seed, **self.em_options).fit(self.stats, self.observations)
         self.fits += 1
         m = self.model
         return FitReport(m.n_iter_, m.converged_, m.log_likelihood_, m.objective_,

@@ -36,9 +36,6 @@ from imitation_ros.domain.sensor import Likelihood, Sensor
 from imitation_ros.learning.em import ImitationEM, _Evidence, _Parameters
 from imitation_ros.learning.statistics import TransitionCounts
 
-#: The most states the pair table (states x states int32) is built for: 64 MB.
-MAX_STATES = 4096
-
 
 class MentorObservations:
     """The mentor's observations in segments of consecutive frames (``None``: a missing frame).
@@ -74,35 +71,34 @@ class MentorObservations:
 
 @dataclass(frozen=True)
 class Lattice:
-    """The frames' supports and the pairs between them: the nodes of frame t are
+    """The frames' supports and the edges between them: the nodes of frame t are
     ``node_state[frame_start[t]:frame_start[t + 1]]`` with likelihoods ``node_like``;
-    ``segment_first[t]`` marks a segment's first frame; ``pairs`` [J, 2] are the distinct
-    (s, s') some edge joins, sorted, and ``pair_table[s * S + s']`` the index of each (-1 none).
-    """
+    ``segment_first[t]`` marks a segment's first frame. The edges into frame t are
+    ``edge_start[t]:edge_start[t + 1]`` of ``edge_source``, ``edge_target`` (node indices) and
+    ``edge_pair`` (the index of the edge's (s, s') in ``pairs`` [J, 2], the distinct pairs, sorted
+    by s * S + s')."""
 
     node_state: np.ndarray
     node_like: np.ndarray
     frame_start: np.ndarray
     segment_first: np.ndarray
+    edge_start: np.ndarray
+    edge_source: np.ndarray
+    edge_target: np.ndarray
+    edge_pair: np.ndarray
     pairs: np.ndarray
-    pair_table: np.ndarray
     supports: list[Likelihood]
-    n_states: int
 
     @property
     def n_edges(self) -> int:
-        """The lattice's edges: what one forward or backward pass visits."""
-        return int(_count_edges(self.node_state, self.frame_start, self.segment_first,
-                                self.pair_table, self.n_states))
+        """What one forward or backward pass visits."""
+        return len(self.edge_pair)
 
 
 def build_lattice(observations: MentorObservations, sensor: Sensor,
                   factoring: LocationFactoring | None) -> Lattice:
     """The lattice of ``observations`` under ``sensor`` (see :class:`Lattice`)."""
     n_states = sensor.n_states
-    if n_states > MAX_STATES:
-        raise ValueError(f"the observed-mentor EM handles up to {MAX_STATES} states, the map "
-                         f"has {n_states}")
     cache: dict = {}
     supports, first = [], []
     for segment in observations.segments:
@@ -118,24 +114,25 @@ def build_lattice(observations: MentorObservations, sensor: Sensor,
             first.append(t == 0)
     sizes = np.array([len(s.states) for s in supports], dtype=np.int64)
     frame_start = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    node_state = np.concatenate([s.states for s in supports]) if supports else \
-        np.zeros(0, np.int64)
-    node_like = np.concatenate([s.weights for s in supports]) if supports else np.zeros(0)
+    node_state = np.concatenate([s.states for s in supports]).astype(np.int64) if supports \
+        else np.zeros(0, np.int64)
+    node_like = np.concatenate([s.weights for s in supports]).astype(np.float64) if supports \
+        else np.zeros(0)
     segment_first = np.array(first, dtype=np.bool_)
     if factoring is None:
         picked, n_masks, clearing = np.zeros(1, np.int64), 1, -1
     else:
         picked, n_masks, clearing = factoring.picked, factoring.n_masks, \
             factoring.clearing_location
-    mark = np.zeros(n_states * n_states, dtype=np.bool_)
-    _mark_pairs(node_state, frame_start, segment_first, n_states, factoring is not None,
-                n_masks, picked, clearing, mark)
-    keys = np.flatnonzero(mark)
-    table = np.full(n_states * n_states, -1, dtype=np.int32)
-    table[keys] = np.arange(keys.size, dtype=np.int32)
+    factored = factoring is not None
+    edge_start = _count_edges(node_state, frame_start, segment_first, factored, n_masks, picked,
+                              clearing)
+    source, target, key = _list_edges(node_state, frame_start, segment_first, factored, n_masks,
+                                      picked, clearing, edge_start, n_states)
+    keys, edge_pair = np.unique(key, return_inverse=True)
     pairs = np.stack(np.divmod(keys, n_states), axis=1).astype(np.int64)
-    return Lattice(node_state.astype(np.int64), node_like.astype(np.float64), frame_start,
-                   segment_first, pairs, table, supports, n_states)
+    return Lattice(node_state, node_like, frame_start, segment_first, edge_start, source, target,
+                   edge_pair.astype(np.int32), pairs, supports)
 
 
 def _cache_key(observation):
@@ -147,65 +144,74 @@ def _cache_key(observation):
 
 # -- the compiled recursions ---------------------------------------------------------------------
 @numba.njit(cache=True)
-def _mark_pairs(node_state, frame_start, segment_first, n_states, factored, n_masks, picked,
-                clearing, mark):
+def _allowed(s, s_next, factored, n_masks, picked, clearing):
+    """Whether the model allows s -> s_next (factored: the flags' CPT; unfactored: always)."""
+    if not factored:
+        return True
+    location, mask = s // n_masks, s % n_masks
+    kept = 0 if location == clearing else mask
+    next_location = s_next // n_masks
+    return s_next == next_location * n_masks + (kept | picked[next_location])
+
+
+@numba.njit(cache=True)
+def _count_edges(node_state, frame_start, segment_first, factored, n_masks, picked, clearing):
+    """edge_start: the first edge into each frame."""
+    n_frames = len(frame_start) - 1
+    edge_start = np.zeros(n_frames + 1, dtype=np.int64)
+    for t in range(n_frames):
+        edges = 0
+        if t > 0 and not segment_first[t]:
+            for i in range(frame_start[t - 1], frame_start[t]):
+                for j in range(frame_start[t], frame_start[t + 1]):
+                    if _allowed(node_state[i], node_state[j], factored, n_masks, picked,
+                                clearing):
+                        edges += 1
+        edge_start[t + 1] = edge_start[t] + edges
+    return edge_start
+
+
+@numba.njit(cache=True)
+def _list_edges(node_state, frame_start, segment_first, factored, n_masks, picked, clearing,
+                edge_start, n_states):
+    n_edges = edge_start[-1]
+    source = np.empty(n_edges, dtype=np.int32)
+    target = np.empty(n_edges, dtype=np.int32)
+    key = np.empty(n_edges, dtype=np.int64)
+    e = 0
     for t in range(1, len(frame_start) - 1):
         if segment_first[t]:
             continue
         for i in range(frame_start[t - 1], frame_start[t]):
-            s = node_state[i]
-            location, mask = s // n_masks, s % n_masks
-            kept = 0 if location == clearing else mask
             for j in range(frame_start[t], frame_start[t + 1]):
-                s_next = node_state[j]
-                if factored:
-                    next_location = s_next // n_masks
-                    if s_next != next_location * n_masks + (kept | picked[next_location]):
-                        continue
-                mark[s * n_states + s_next] = True
+                if _allowed(node_state[i], node_state[j], factored, n_masks, picked, clearing):
+                    source[e], target[e] = i, j
+                    key[e] = node_state[i] * n_states + node_state[j]
+                    e += 1
+    return source, target, key
 
 
 @numba.njit(cache=True)
-def _count_edges(node_state, frame_start, segment_first, pair_table, n_states):
-    edges = 0
-    for t in range(1, len(frame_start) - 1):
-        if segment_first[t]:
-            continue
-        for i in range(frame_start[t - 1], frame_start[t]):
-            for j in range(frame_start[t], frame_start[t + 1]):
-                if pair_table[node_state[i] * n_states + node_state[j]] >= 0:
-                    edges += 1
-    return edges
-
-
-@numba.njit(cache=True)
-def forward_backward(node_state, node_like, frame_start, segment_first, pair_table, n_states,
-                     pair_weight):
+def forward_backward(node_like, frame_start, segment_first, edge_start, edge_source, edge_target,
+                     edge_pair, pair_weight):
     """Scaled forward-backward on the lattice with the chain's weight ``pair_weight[p]`` of each
     pair: (alpha, beta, scale, pair_posterior). alpha and beta are per node (alpha * beta is the
     node's posterior), ``scale[t]`` the frame's normaliser (sum of log scale = log-likelihood),
     ``pair_posterior[p]`` the expected number of times pair p is crossed."""
     n_frames = len(frame_start) - 1
-    alpha = np.zeros(len(node_state))
-    beta = np.zeros(len(node_state))
+    alpha = np.zeros(len(node_like))
+    beta = np.zeros(len(node_like))
     scale = np.ones(n_frames)
     for t in range(n_frames):
         a, b = frame_start[t], frame_start[t + 1]
         if segment_first[t]:
             for j in range(a, b):
-                alpha[j] = node_like[j]
-        else:
-            previous = frame_start[t - 1]
-            for j in range(a, b):
-                s_next = node_state[j]
-                total = 0.0
-                for i in range(previous, a):
-                    p = pair_table[node_state[i] * n_states + s_next]
-                    if p >= 0:
-                        total += alpha[i] * pair_weight[p]
-                alpha[j] = total * node_like[j]
+                alpha[j] = 1.0
+        for e in range(edge_start[t], edge_start[t + 1]):
+            alpha[edge_target[e]] += alpha[edge_source[e]] * pair_weight[edge_pair[e]]
         total = 0.0
         for j in range(a, b):
+            alpha[j] *= node_like[j]
             total += alpha[j]
         scale[t] = total
         if total > 0:
@@ -218,20 +224,14 @@ def forward_backward(node_state, node_like, frame_start, segment_first, pair_tab
             for i in range(a, b):
                 beta[i] = 1.0
             continue
-        c = frame_start[t + 2]
         norm = scale[t + 1]
         if norm <= 0:
             continue
-        for i in range(a, b):
-            s = node_state[i]
-            total = 0.0
-            for j in range(b, c):
-                p = pair_table[s * n_states + node_state[j]]
-                if p >= 0:
-                    term = pair_weight[p] * node_like[j] * beta[j] / norm
-                    total += term
-                    posterior[p] += alpha[i] * term
-            beta[i] = total
+        for e in range(edge_start[t + 1], edge_start[t + 2]):
+            j = edge_target[e]
+            term = pair_weight[edge_pair[e]] * node_like[j] * beta[j] / norm
+            beta[edge_source[e]] += term
+            posterior[edge_pair[e]] += alpha[edge_source[e]] * term
     return alpha, beta, scale, posterior
 
 
@@ -280,9 +280,9 @@ class ObservedImitationEM(ImitationEM):
     def _run(self, pair_weight: np.ndarray):
         lattice = self.lattice_
         like = lattice.node_like if self._sensor is self.sensor else self._node_like
-        return forward_backward(lattice.node_state, like, lattice.frame_start,
-                                lattice.segment_first, lattice.pair_table, self.n_states,
-                                pair_weight)
+        return forward_backward(like, lattice.frame_start, lattice.segment_first,
+                                lattice.edge_start, lattice.edge_source, lattice.edge_target,
+                                lattice.edge_pair, pair_weight)
 
     def _mentor_expectations(self, ev: _Evidence, params: _Parameters):
         joint = params.pi[ev.mentor_state_index] * params.values[ev.mentor_key_index]   # [J, A]
