@@ -295,7 +295,6 @@ class PoseSensor(Sensor):
     sigma: float = 0.5
     method: str = "centre"
     truncate: float = 3.0
-    noise_name = "sigma"
 
     def __post_init__(self):
         super().__post_init__()
@@ -313,10 +312,6 @@ class PoseSensor(Sensor):
     @property
     def covariance(self) -> np.ndarray:
         return self.sigma ** 2 * np.eye(2)
-
-    def with_noise(self, value: float) -> "PoseSensor":
-        return PoseSensor(self.grid, sigma=float(value), method=self.method,
-                          truncate=self.truncate)
 
     def observe(self, x: float, y: float, covariance=None) -> Pose:
         """The observation of a reported position (a tracker's 2 x 2 x/y covariance, or None for
@@ -388,20 +383,6 @@ class PoseSensor(Sensor):
         location = int(np.argmax(inside)) if inside.any() else \
             int(np.argmin((offset ** 2).sum(axis=1)))
         return location * self.n_masks
-
-    def fit_noise(self, observations, supports, posteriors) -> float:
-        # the centre model's density: sigma^2 = E[|o - c(s)|^2] / 2 (isotropic, two axes)
-        if self.method != "centre":
-            raise ValueError("sigma is learned for the centre likelihood only")
-        squared = total = 0.0
-        for pose, support, posterior in zip(observations, supports, posteriors):
-            if pose is None:
-                continue
-            centre = self.centres[support.states // self.n_masks]
-            d2 = ((centre - np.array([pose.x, pose.y])) ** 2).sum(axis=1)
-            squared += float(np.dot(posterior, d2))
-            total += float(posterior.sum())
-        return math.sqrt(squared / (2 * total)) if total > 0 else self.sigma
 
 
 @dataclass(frozen=True, eq=False)
