@@ -23,6 +23,9 @@ COMMANDS = [
     (("experiment", "fig2b"), "fig2b",
      "the paper's Fig. 2b: ParamImit against exploration and learning-from-observation "
      "baselines"),
+    (("experiment", "noise"), "noise",
+     "imitation with the mentor seen through a noisy, gappy or location-only sensor: naive "
+     "against sensor-aware EM"),
     (("launch",), "launch",
      "run the ROS 2 system (mentor_sim, observer_agent, em_learner, recorder) over DDS"),
     (("bag", "repair"), "bag_repair",

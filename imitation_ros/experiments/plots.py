@@ -68,3 +68,41 @@ def plot_fig2a(results: dict, path: Path, title: str | None = None) -> Path:
 def _tail(curve: dict) -> dict:
     """A curve without its T = 0 point (no steps taken yet, nothing to report)."""
     return {key: values[1:] for key, values in curve.items()}
+
+
+LEARNER_STYLE = {"naive": "--", "aware": "-"}
+
+
+def plot_noise(results: dict, path: Path) -> Path:
+    """V(start)/V* and the pi^m error against the noise, one line per model, learner and
+    dropout, with 95% intervals (``imitation-ros experiment noise``)."""
+    config = results["config"]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    markers = dict(zip(config["dropout"], ("o", "s", "^", "D", "v")))
+    for model in config["models"]:
+        color = MODEL_STYLE.get(model, {"color": "tab:green"})["color"]
+        for learner, dropout in ((lr, d) for lr in LEARNER_STYLE for d in config["dropout"]):
+            rows = [r for r in results["results"] if r["model"] == model and
+                    r["learner"] == learner and r["dropout"] == dropout]
+            x = [r["noise"] for r in rows]
+            for ax, name in zip(axes, ("value_start_ratio", "pi_error_visited")):
+                mean = [r[name]["mean"] for r in rows]
+                err = [[m - r[name]["lo"] for m, r in zip(mean, rows)],
+                       [r[name]["hi"] - m for m, r in zip(mean, rows)]]
+                ax.errorbar(x, mean, yerr=err, color=color, linestyle=LEARNER_STYLE[learner],
+                            marker=markers[dropout], capsize=3,
+                            label=f"{model}, {learner}, δ = {dropout}")
+    noise = "σ (cells)" if config["observation"] == "pose" else "ρ"
+    axes[0].set(title="V(start) / V*(start) at T = t_max", xlabel=noise, ylabel="ratio")
+    axes[1].set(title="π^m error on the mentor's states", xlabel=noise, ylabel="error")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"Mentor seen through a sensor: {config['observation']} observations, "
+                 f"T = {config['t_max']}, {config['runs']} runs (mean and 95% interval; "
+                 "solid aware, dashed naive)")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,162 @@
+"""`imitation-ros experiment noise`: imitation when the mentor is seen through a sensor (issue 10).
+
+Each run is the batch protocol (:class:`~imitation_ros.experiments.protocol.ImitationRun`) with
+the mentor's true states passed through a sensor (:mod:`imitation_ros.domain.sensor`) drawing
+from its own seeded stream; the observer's own experience stays exact. Two learners see the same
+observations:
+
+- **naive**: today's EM fed each observation as if it were the state
+  (:meth:`~imitation_ros.domain.sensor.Sensor.naive_state`: the reported cell, no flags where
+  they are hidden); a missing frame is a gap, and a transition the factored model calls
+  impossible is dropped and counted (``impossible``);
+- **aware**: the forward-backward EM with the sensor's model
+  (:class:`~imitation_ros.learning.observed.ObservedImitationEM`).
+
+The metrics at T = t_max, mean and 95% interval over runs: V(start) of the observer's policy
+around the estimate over the mentor's V*(start) (``value_start_ratio``), the pi^m error on the
+states the mentor truly visited (``pi_error_visited``) and the tau error over all pairs
+(``tau_error``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+from tqdm import tqdm
+
+from imitation_ros.config import ProtocolConfig
+from imitation_ros.control.mentor import Mentor
+from imitation_ros.domain.sensor import make_sensor
+from imitation_ros.experiments.fig2a import config_from_args
+from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.experiments.summary import mean_interval
+from imitation_ros.learning.evaluation import mean_over, policy_errors
+from imitation_ros.seeding import component_rng
+
+LEARNERS = ("naive", "aware")
+METRICS = ("value_start_ratio", "pi_error_visited", "tau_error", "impossible", "fit_seconds")
+
+
+class SensedRun(ImitationRun):
+    """One run of the protocol with the mentor seen through ``sensor`` by the ``learner`` kind
+    (``"naive"`` or ``"aware"``)."""
+
+    def __init__(self, config: ProtocolConfig, model: str, run: int, sensor, learner: str,
+                 mdp=None, mentor=None):
+        if learner not in LEARNERS:
+            raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
+        self.sensor, self.kind = sensor, learner
+        self.sensor_rng = component_rng(config.seed, "sensor", run)
+        self.visited: set[int] = set()
+        super().__init__(config, model, run, mdp=mdp, mentor=mentor)
+
+    def learner_options(self) -> dict:
+        return {"sensor": self.sensor} if self.kind == "aware" else {}
+
+    def observe_mentor(self, t: int, state: int, episode_start: bool = False) -> None:
+        self.visited.add(int(state))
+        observation = self.sensor.sample(state, self.sensor_rng)
+        if self.kind == "aware":
+            self.learner.observe_mentor_observation(t, observation, episode_start)
+        elif observation is not None:
+            self.learner.observe_mentor(t, self.sensor.naive_state(observation), episode_start)
+
+    def final(self) -> dict:
+        """Run to t_max; the metrics at the end."""
+        seconds = 0.0
+        for _ in range(self.config.t_max // self.config.step):
+            seconds += self.phase().fit_seconds
+        metrics = self.metrics()
+        mentor_value = float(self.mentor.values[self.mdp.start_state])
+        visited = np.zeros(self.mdp.n_states, dtype=bool)
+        visited[list(self.visited)] = True
+        return {"value_start_ratio": metrics.value_start / mentor_value,
+                "pi_error_visited": mean_over(policy_errors(self.learner.pi_hat,
+                                                            self.mentor.policy), visited),
+                "tau_error": metrics.tau_error,
+                "impossible": self.learner.rejected.get("mentor_impossible_transition", 0),
+                "fit_seconds": seconds}
+
+
+def _one_run(task):
+    config_dict, observation, noise, dropout, model, learner, run = task
+    config = ProtocolConfig.from_dict(config_dict)
+    sensor = make_sensor(config.grid(), observation, noise, dropout)
+    return task[1:], SensedRun(config, model, run, sensor, learner).final()
+
+
+def run_experiment(config: ProtocolConfig, observation: str, noises, dropouts, models, runs: int,
+                   workers: int = 1, progress: bool = True) -> dict:
+    """Every run of every (noise, dropout, model, learner); the results.json content."""
+    mdp = config.mdp()
+    make_sensor(mdp.grid, observation, max(noises), max(dropouts))   # bad values fail now
+    mentor = Mentor.solve(mdp, config.value_tol)
+    tasks = [(config.to_dict(), observation, noise, dropout, model, learner, run)
+             for noise, dropout, model, learner, run in
+             itertools.product(noises, dropouts, models, LEARNERS, range(runs))]
+    # the slow ones (dropout, then noise) first, so the workers finish together
+    tasks.sort(key=lambda t: (-t[3], -t[2], t[4] == "factored"))
+    outcomes: dict[tuple, list[dict]] = {}
+    bar = tqdm(total=len(tasks), desc="noise runs", unit="run", disable=not progress)
+    if workers > 1 and len(tasks) > 1:
+        with ProcessPoolExecutor(max_workers=min(workers, len(tasks))) as pool:
+            for key, result in pool.map(_one_run, tasks):
+                outcomes.setdefault(key[:-1], []).append(result)
+                bar.update()
+    else:
+        for task in tasks:
+            key, result = _one_run(task)
+            outcomes.setdefault(key[:-1], []).append(result)
+            bar.update()
+    bar.close()
+    records = []
+    for noise, dropout, model, learner in itertools.product(noises, dropouts, models, LEARNERS):
+        results = outcomes[(observation, noise, dropout, model, learner)]
+        record = {"observation": observation, "noise": noise, "dropout": dropout,
+                  "model": model, "learner": learner}
+        for name in METRICS:
+            interval = mean_interval([[r[name]] for r in results])
+            record[name] = {key: values[0] for key, values in interval.items()}
+        records.append(record)
+    return {"config": {**config.to_dict(), "observation": observation, "noise": list(noises),
+                       "dropout": list(dropouts), "models": list(models), "runs": runs},
+            "mentor_value_start": float(mentor.values[mdp.start_state]),
+            "results": records}
+
+
+def main(args) -> int:
+    """Run the experiment, write results.json and noise.png, print the table."""
+    config = config_from_args(args)
+    started = time.perf_counter()
+    results = run_experiment(config, args.observation, args.noise, args.dropout, args.models,
+                             args.runs, workers=args.workers)
+    results["wall_seconds"] = time.perf_counter() - started
+    results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "results.json").write_text(json.dumps(results, indent=1))
+    from imitation_ros.experiments.plots import plot_noise
+    plot_noise(results, args.out / "noise.png")
+    print(summary_table(results))
+    print(f"wrote {args.out / 'results.json'} and {args.out / 'noise.png'} "
+          f"({results['wall_seconds']:.1f} s)")
+    return 0
+
+
+def summary_table(results: dict) -> str:
+    """One line per record: the metrics' means and intervals."""
+    noise_name = "sigma" if results["config"]["observation"] == "pose" else "rho"
+    lines = [f"| {noise_name} | dropout | model | learner | V(start)/V* | π error (visited) | "
+             "τ error | impossible |", "|---|---|---|---|---|---|---|---|"]
+
+    def cell(metric, digits=3):
+        return f"{metric['mean']:.{digits}f} [{metric['lo']:.{digits}f}, {metric['hi']:.{digits}f}]"
+
+    for r in results["results"]:
+        lines.append(f"| {r['noise']} | {r['dropout']} | {r['model']} | {r['learner']} | "
+                     f"{cell(r['value_start_ratio'])} | {cell(r['pi_error_visited'])} | "
+                     f"{cell(r['tau_error'])} | {r['impossible']['mean']:.0f} |")
+    return "\n".join(lines)
