@@ -6,7 +6,6 @@ far. Every run is seeded and independent; runs are spread over the machine's cor
 
 from __future__ import annotations
 
-import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -16,7 +15,7 @@ from imitation_ros.config import MODELS, EMSettings, ProtocolConfig, epsilon_sch
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.experiments.summary import mean_interval
+from imitation_ros.experiments.summary import mean_interval, write_outputs
 from imitation_ros.learning.em import ImitationEM
 from imitation_ros.learning.evaluation import (
     PhaseMetrics,
@@ -50,13 +49,10 @@ def main(args) -> int:
     results = run_experiment(config, models, args.runs, workers=args.workers)
     results["wall_seconds"] = time.perf_counter() - started
     results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(results, indent=1))
     from imitation_ros.experiments.plots import plot_fig2a
-    plot_fig2a(results, args.out / "fig2a.png")
+    written = write_outputs(args.out, results, "fig2a.png", plot_fig2a)
     print(summary_table(results))
-    print(f"wrote {args.out / 'results.json'} and {args.out / 'fig2a.png'} "
-          f"({results['wall_seconds']:.1f} s)")
+    print(written)
     return 0
 
 

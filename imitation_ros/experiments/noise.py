@@ -21,7 +21,6 @@ states the mentor truly visited (``pi_error_visited``) and the tau error over al
 from __future__ import annotations
 
 import itertools
-import json
 import time
 from concurrent.futures import ProcessPoolExecutor
 
@@ -33,7 +32,7 @@ from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.sensor import make_sensor
 from imitation_ros.experiments.fig2a import config_from_args
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.experiments.summary import mean_interval
+from imitation_ros.experiments.summary import mean_interval, write_outputs
 from imitation_ros.learning.evaluation import mean_over, policy_errors
 from imitation_ros.seeding import component_rng
 
@@ -136,13 +135,10 @@ def main(args) -> int:
                              args.runs, workers=args.workers)
     results["wall_seconds"] = time.perf_counter() - started
     results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(results, indent=1))
     from imitation_ros.experiments.plots import plot_noise
-    plot_noise(results, args.out / "noise.png")
+    written = write_outputs(args.out, results, "noise.png", plot_noise)
     print(summary_table(results))
-    print(f"wrote {args.out / 'results.json'} and {args.out / 'noise.png'} "
-          f"({results['wall_seconds']:.1f} s)")
+    print(written)
     return 0
 
 

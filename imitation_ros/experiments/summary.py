@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import warnings
+from pathlib import Path
 
 import numpy as np
 from scipy import stats
@@ -26,3 +28,12 @@ def mean_interval(samples, axis: int = 0, confidence: float = 0.95) -> dict[str,
 def _clean(values) -> list:
     """JSON-safe list: NaN becomes None."""
     return [None if np.isnan(v) else float(v) for v in np.atleast_1d(values)]
+
+
+def write_outputs(out: Path, results: dict, figure: str, plot) -> str:
+    """Write ``results.json`` and the figure ``figure`` (drawn by ``plot(results, path)``) into
+    ``out``; the line that says so."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    plot(results, out / figure)
+    return f"wrote {out / 'results.json'} and {out / figure} ({results['wall_seconds']:.1f} s)"
