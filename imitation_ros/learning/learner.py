@@ -341,7 +341,10 @@ class ImitationLearner:
                 **{f"em.{name}": value for name, value in self.em_options.items()}}
 
     def to_state(self) -> LearnerState:
-        """Everything the learner knows, as copies."""
+        """Everything the learner knows, as copies (a learner with a sensor: not yet, its
+        observations have no place in the state)."""
+        if self.sensor is not None:
+            raise ValueError("the state of a learner with a sensor is not supported yet")
         return LearnerState(self.settings, self.factoring, self.stats.to_arrays(),
                             self.mentor_stream.to_state(), self.observer_stream.to_state(),
                             dict(self.rejected), self.fits, self.rng.bit_generator.state,
