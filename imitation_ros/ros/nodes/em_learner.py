@@ -47,7 +47,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_srvs.srv import Trigger
 
 from imitation_ros import messages
-from imitation_ros.config import em_settings, epsilon_schedule
+from imitation_ros.config import em_settings, epsilon_schedule, plan_settings
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.errors import UserError
@@ -167,8 +167,10 @@ class EMLearner(Node):
         subscriptions and services. Stream messages are taken once it is active."""
         p = self.params
         mode = p.mode
-        mdp = self.world = world_mdp(p) if (p.evaluate or p.n_states <= 0 or (
-            p.model == "factored" and not p.factoring_file)) else None
+        mdp = self.world = world_mdp(p) if (p.evaluate or p.n_states <= 0 or
+                                            p.observer_policy == "plan" or
+                                            (p.model == "factored" and not p.factoring_file)) \
+            else None
         n_states = p.n_states if p.n_states > 0 else mdp.n_states
         factoring = self._factoring(mdp) if p.model == "factored" else None
         evaluation = self._evaluation(n_states) if p.evaluate else None
@@ -176,7 +178,8 @@ class EMLearner(Node):
         try:
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
                                           p.refit_every, mode, em_options, evaluation,
-                                          max_step_jump=p.max_step_jump)
+                                          max_step_jump=p.max_step_jump,
+                                          planner=plan_settings(p).planner(mdp))
         except ValueError as exc:
             raise UserError(str(exc)) from None
         self._restore_checkpoint()
@@ -375,7 +378,7 @@ class EMLearner(Node):
 
     def _publish_fit(self, values: dict) -> None:
         stamp = self.get_clock().now().to_msg()
-        self.policy_pub.publish(contract.encode_policy(self.session.learner.pi_hat))
+        self.policy_pub.publish(contract.encode_policy(self.session.policy()))
         message = f"fit {values['fit']} at T={values['T']}"
         now, rejected, errors = time.monotonic(), self._rejected_by_stream(), \
             self.internal_errors + self.checkpoint_errors
