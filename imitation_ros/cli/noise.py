@@ -54,7 +54,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                       help="steps between refits (1000)")
     add_world_arguments(parser)
     add_batch_arguments(parser, "noise")
-    for name in ("epsilon_start", "epsilon_end", "epsilon_half_life", "em_n_iter", "em_tol"):
+    for name in ("epsilon_start", "epsilon_end", "epsilon_half_life", "em_n_iter", "em_tol",
+                 "observer_policy", "plan_known", "plan_support"):
         settings.add_flag(parser, name)
 
 
