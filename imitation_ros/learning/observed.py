@@ -60,6 +60,12 @@ class MentorObservations:
             self.segments[-1].append(observation)
         self.last_step = int(step)
 
+    def copy(self) -> "MentorObservations":
+        other = MentorObservations()
+        other.segments = [list(segment) for segment in self.segments]
+        other.last_step = self.last_step
+        return other
+
     @property
     def n_frames(self) -> int:
         return sum(len(segment) for segment in self.segments)

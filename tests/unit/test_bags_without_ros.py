@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from imitation_ros.bags import BagReader
+from imitation_ros.bags.refit import dynamics_from_json
 from imitation_ros.config import ProtocolConfig, RunConfig
 from support.bag_support import rosbags_convert, settings_flags, write_live_bag
 
@@ -95,7 +96,8 @@ def test_info_repair_and_learn_run_with_ros_blocked(live_bag, tmp_path):
     result = json.loads(estimates.read_text())["models"][MODEL]
     assert result["fits"] == session.learner.fits == 2
     assert np.array_equal(result["pi_hat"], session.learner.pi_hat)
-    assert np.array_equal(result["tau_hat"], session.dynamics())
+    assert np.array_equal(dynamics_from_json(result["tau_hat"]).dense(),
+                          session.dynamics().dense())
     assert result["counts"]["rejected"] == {"mentor_bad_layout": 1}
     assert all(result["recorded"][same] for same in ("same_fit", "same_policy", "same_dynamics"))
     timing = ("fit_seconds",)

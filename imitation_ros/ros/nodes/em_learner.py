@@ -30,11 +30,13 @@ plain node runs at start; :mod:`imitation_ros.ros.nodes.em_learner_managed` is t
 
 from __future__ import annotations
 
+import collections
 import json
 import struct
 import sys
 import time
 import traceback
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from types import SimpleNamespace
@@ -53,7 +55,7 @@ from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
-from imitation_ros.learning.session import LearnerSession
+from imitation_ros.learning.session import LearnerSession, PendingFit
 from imitation_ros.ros import contract
 from imitation_ros.ros.nodes.simulator import WAIT_PERIOD, LogThrottle
 from imitation_ros.ros.runtime import (
@@ -73,6 +75,10 @@ REJECTION_LOG_PERIOD = 5.0
 FINAL_ACK_SECONDS = 5.0
 #: A stream rejecting more messages a second than this (between two statuses) is flooded.
 FLOOD_RATE = 100.0
+#: How often the executor looks whether the fit worker is done, while it runs.
+FIT_POLL_PERIOD = 0.002
+#: The most fits started and not finished (each holds a copy of the counts).
+MAX_QUEUED_FITS = 8
 #: CDR's little-endian encapsulation: how every rclpy publisher on this kind of machine writes.
 CDR_LE = b"\x00\x01"
 #: Values of the template messages RawStream checks its offsets with (none 0, all distinct).
@@ -132,6 +138,12 @@ class RawStream:
         return self.decode(msg)
 
 
+def _rejected_by_stream(values: dict) -> dict[str, int]:
+    """The rejections of each stream in a fit's diagnostic values (as of the fit's start)."""
+    return {who: sum(n for key, n in values.items() if key.startswith(f"rejected_{who}_"))
+            for who in ("mentor", "observer")}
+
+
 def _publisher_name(info) -> str:
     """A publisher's node (namespace and name), or its GID while discovery has no node for it."""
     if info.node_name.startswith("_NODE_NAME_UNKNOWN"):
@@ -187,7 +199,8 @@ class EMLearner(Node):
         self.rejection_log = LogThrottle(REJECTION_LOG_PERIOD)
         self.internal_errors = self.checkpoint_errors = 0
         #: what the last status reported: its time, rejections by stream and its errors
-        self.reported = (time.monotonic(), self._rejected_by_stream(), 0)
+        self.reported = (time.monotonic(), _rejected_by_stream(
+            {f"rejected_{kind}": n for kind, n in self.session.learner.rejected.items()}), 0)
         self.policy_pub = self._publisher(contract.POLICY)
         self.dynamics_pub = self._publisher(contract.DYNAMICS)
         self.diagnostics_pub = self._publisher(contract.DIAGNOSTICS)
@@ -204,6 +217,19 @@ class EMLearner(Node):
             (messages.REFIT_SERVICE, self._on_refit),
             (messages.SAVE_CHECKPOINT_SERVICE, self._on_save_checkpoint),
             (messages.PUBLISH_DYNAMICS_SERVICE, self._on_publish_dynamics))]
+        # the fits run in a worker thread, one at a time, while the executor takes messages
+        # (EM's large array operations release the GIL); each is started when it is due, as
+        # inline, and they finish in that order
+        self.fit_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="em_fit")
+        self.fitting: collections.deque[tuple[PendingFit, Future]] = collections.deque()
+
+        def poll(_) -> None:
+            self._fit_if_due()
+
+        poll.__name__ = "the fit worker's poll"
+        poll = guarded(self, poll, self._count_internal_error)
+        self.fit_poll = self.create_timer(FIT_POLL_PERIOD, lambda: poll(None))
+        self.fit_poll.cancel()
         self.start_timer = self.startup = None
         self.started, self.dropped_inactive, self.configured = False, 0, True
         self.get_logger().info(f"{mode} mode, {p.model} model, {n_states} states, "
@@ -228,12 +254,16 @@ class EMLearner(Node):
     def deactivate_learning(self) -> None:
         """Pause: stream messages are dropped (counted; the streams see gaps), nothing is fit
         or published; everything learnt is kept."""
+        self._drain_fits()          # (due while active)
         self.active = False
         self._stop_startup()
 
     def cleanup_learning(self) -> None:
         """Drop the learner (its counts and estimate) and everything configure made."""
         self._stop_startup()
+        self._drain_fits()
+        self.fit_worker.shutdown()
+        self.destroy_timer(self.fit_poll)
         for subscription in self.streams.values():
             self.destroy_subscription(subscription)
         for publisher in (self.policy_pub, self.dynamics_pub, self.diagnostics_pub):
@@ -319,13 +349,15 @@ class EMLearner(Node):
                                    f"{learner.stats.n_mentor} mentor and "
                                    f"{learner.stats.n_observer} observer transitions")
 
-    def _save_checkpoint(self) -> str | None:
-        """Write the checkpoint; a file that cannot be written (disk full, directory gone) is
-        logged and counted (``checkpoint_errors``), and learning goes on. Returns why it was not
-        written, if it was not."""
+    def _save_checkpoint(self, state=None) -> str | None:
+        """Write the checkpoint (the learner's, or ``state``: the learner's just after a fit);
+        a file that cannot be written (disk full, directory gone) is logged and counted
+        (``checkpoint_errors``), and learning goes on. Returns why it was not written, if it was
+        not."""
         if self.params.checkpoint_path:
             try:
-                save_checkpoint(self.session.learner, self.params.checkpoint_path)
+                save_checkpoint(self.session.learner if state is None else state,
+                                self.params.checkpoint_path)
             except (UserError, OSError) as exc:
                 self.checkpoint_errors += 1
                 self.get_logger().error(f"checkpoint not written: {exc}",
@@ -344,17 +376,51 @@ class EMLearner(Node):
                                                   self.session.refit_every))
 
     def _fit_if_due(self) -> None:
+        """Finish the worker's fits that are done, then start every fit that is due (after
+        every message, and every FIT_POLL_PERIOD while fits run). Past MAX_QUEUED_FITS waiting,
+        the oldest is waited for: the intake then slows to the fits' pace."""
+        self._finish_fits()
         while self.session.fit_due():
-            self._after_fit(self.session.fit())
+            if len(self.fitting) >= MAX_QUEUED_FITS:
+                self._finish_fits(wait=True)
+            every = self.params.checkpoint_every
+            pending = self.session.start_fit(
+                keep_state=every > 0 and (self.session.learner.fits + len(self.fitting) + 1)
+                % every == 0)
+            self.fitting.append((pending, self.fit_worker.submit(pending.run)))
+        if self.fitting:
+            self.fit_poll.reset()
+        else:
+            self.fit_poll.cancel()
         self._warn_rejections()
 
-    def _after_fit(self, values: dict) -> None:
-        """A fit is done: write the checkpoint when due, publish the estimate and its status,
-        and tau-hat when due."""
+    def _finish_fits(self, wait: bool = False) -> None:
+        """Finish the fits the worker is done with, in order (``wait``: the oldest one
+        whatever)."""
+        while self.fitting and (wait or self.fitting[0][1].done()):
+            pending, future = self.fitting.popleft()
+            wait = False
+            future.result()         # the worker's error, if any, is this callback's
+            self._after_fit(self.session.finish_fit(pending), pending)
+
+    def _drain_fits(self) -> None:
+        """Finish every fit started (an error is logged: the node goes on)."""
+        while self.fitting:
+            try:
+                self._finish_fits(wait=True)
+            except Exception:       # what the guard catches during the run
+                self.get_logger().error(f"a fit not finished:\n{traceback.format_exc()}")
+
+    def _after_fit(self, values: dict, pending: PendingFit | None = None) -> None:
+        """A fit is done: write the checkpoint when due (a worker's fit: the learner's state
+        just after it), publish the estimate and its status, and tau-hat when due."""
         every = self.params.checkpoint_every
         try:
-            if every > 0 and values["fit"] % every == 0:
-                self._save_checkpoint()     # first: a fit anyone has seen survives a crash
+            if pending is not None and pending.state is not None:
+                # first: a fit anyone has seen survives a crash
+                self._save_checkpoint(pending.learner_state())
+            elif pending is None and every > 0 and values["fit"] % every == 0:
+                self._save_checkpoint()
         finally:
             # published whatever became of the checkpoint: the lockstep waits for it
             self._publish_fit(values)
@@ -371,16 +437,11 @@ class EMLearner(Node):
             kinds = ", ".join(f"{kind} {n}" for kind, n in sorted(rejected.items()))
             self.get_logger().warning(f"{total} stream messages rejected so far ({kinds})")
 
-    def _rejected_by_stream(self) -> dict[str, int]:
-        rejected = self.session.learner.rejected
-        return {who: sum(n for kind, n in rejected.items() if kind.startswith(f"{who}_"))
-                for who in ("mentor", "observer")}
-
     def _publish_fit(self, values: dict) -> None:
         stamp = self.get_clock().now().to_msg()
         self.policy_pub.publish(contract.encode_policy(self.session.policy()))
         message = f"fit {values['fit']} at T={values['T']}"
-        now, rejected, errors = time.monotonic(), self._rejected_by_stream(), \
+        now, rejected, errors = time.monotonic(), _rejected_by_stream(values), \
             self.internal_errors + self.checkpoint_errors
         then, rejected_then, errors_then = self.reported
         self.reported = (now, rejected, errors)
@@ -446,6 +507,7 @@ class EMLearner(Node):
         elif learner.mentor_stream.last_step is None:
             reason = "no mentor step yet"
         else:
+            self._drain_fits()      # (fits in order)
             values = self.session.fit()
             self._after_fit(values)
             response.success = True
@@ -474,11 +536,14 @@ class EMLearner(Node):
         response.success = True
         response.message = (f"published {self.dynamics_pub.topic_name}: fit "
                             f"{self.session.learner.fits}, "
-                            f"{' x '.join(str(n) for n in tau.shape)}")
+                            f"{tau.n_contexts} x {tau.n_actions} x {tau.n_outcomes}")
         return response
 
     def on_shutdown(self) -> None:
-        """Write the checkpoint, publish the final tau and give subscribers a moment to take it."""
+        """Finish the fits started, write the checkpoint, publish the final tau and give
+        subscribers a moment to take it."""
+        self._drain_fits()
+        self.fit_worker.shutdown()
         try:
             self._save_checkpoint()
         except Exception:       # what the subscriptions' guard catches during the run

@@ -112,8 +112,9 @@ class SimulatorNode(Node):
     def step(self):
         raise NotImplementedError
 
-    def on_policy(self, pi_hat) -> None:
-        """A new estimate pi_hat [S, A] arrived (the observer acts around it)."""
+    def on_policy(self, pi_hat: contract.CompactPolicy) -> None:
+        """A new estimate pi_hat (compact, of this world's S x A) arrived (the observer acts
+        around it)."""
 
     def refuse_change(self, name: str, value) -> str | None:
         """Why a writable parameter may not change now (None: it may)."""
