@@ -26,6 +26,9 @@ COMMANDS = [
     (("experiment", "tune"), "tune",
      "the same tuning budget for every Fig. 2b method on seeds the figures never report on; "
      "writes the settings fig2a and fig2b read"),
+    (("experiment", "noise"), "noise",
+     "imitation with the mentor seen through a noisy, gappy or location-only sensor: naive "
+     "against sensor-aware EM"),
     (("launch",), "launch",
      "run the ROS 2 system (mentor_sim, observer_agent, em_learner, recorder) over DDS"),
     (("bag", "repair"), "bag_repair",

@@ -9,7 +9,6 @@ method (:mod:`.tuned`) unless the command line gives one.
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 
 from imitation_ros import settings
@@ -21,7 +20,7 @@ from imitation_ros.experiments import tuned
 from imitation_ros.experiments.dispatch import Backend
 from imitation_ros.experiments.fig2b import PARAMIMIT
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.experiments.summary import mean_interval
+from imitation_ros.experiments.summary import mean_interval, write_outputs
 from imitation_ros.learning.em import ImitationEM
 from imitation_ros.learning.evaluation import (
     PhaseMetrics,
@@ -84,13 +83,10 @@ def main(args) -> int:
     results["wall_seconds"] = time.perf_counter() - started
     results["config"]["map_name"] = args.map_file.stem if args.map_file else "FlagWorld"
     results["config"]["tuning"] = tuning
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "results.json").write_text(json.dumps(results, indent=1))
     from imitation_ros.experiments.plots import plot_fig2a
-    plot_fig2a(results, args.out / "fig2a.png")
+    written = write_outputs(args.out, results, "fig2a.png", plot_fig2a)
     print(summary_table(results))
-    print(f"wrote {args.out / 'results.json'} and {args.out / 'fig2a.png'} "
-          f"({results['wall_seconds']:.1f} s)")
+    print(written)
     return 0
 
 

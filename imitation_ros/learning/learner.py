@@ -15,7 +15,9 @@ import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.domain.sensor import Sensor
 from imitation_ros.learning.em import EMState, ImitationEM
+from imitation_ros.learning.observed import MentorObservations, ObservedImitationEM
 from imitation_ros.learning.statistics import TransitionCounts
 from imitation_ros.messages import NORMALISED_TOL
 
@@ -213,8 +215,13 @@ class ImitationLearner:
 
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None = None,
                  rng: np.random.Generator | None = None,
-                 max_step_jump: int = settings.default("max_step_jump"), **em_options):
+                 max_step_jump: int = settings.default("max_step_jump"),
+                 sensor: Sensor | None = None, **em_options):
         self.n_states, self.n_actions, self.factoring = n_states, n_actions, factoring
+        # with a sensor the mentor arrives as observations (observe_mentor_observation) and
+        # each refit is the forward-backward EM of learning/observed.py
+        self.sensor = sensor
+        self.observations = MentorObservations()
         self.rng = rng if rng is not None else np.random.default_rng()
         self.max_step_jump = max_step_jump
         self.em_options = em_options
@@ -231,6 +238,16 @@ class ImitationLearner:
                            random_state=random_state, **self.em_options)
 
     # -- evidence ------------------------------------------------------------------------------
+    def observe_mentor_observation(self, step: int, observation,
+                                   episode_start: bool = False) -> None:
+        """Feed what the sensor reported of the mentor at ``step`` (None: nothing); steps
+        skipped are missing frames (see :class:`MentorObservations`)."""
+        if self.sensor is None:
+            raise ValueError("the learner has no sensor: feed states with observe_mentor")
+        if observation is not None:
+            self.sensor.likelihood(observation)      # a bad observation fails here, not in fit
+        self.observations.add(step, observation, episode_start)
+
     def observe_mentor(self, step: int, state: int, episode_start: bool = False) -> Admission:
         """Feed one mentor state; the admission says whether it was taken and whether it
         completed a transition."""
@@ -305,7 +322,12 @@ class ImitationLearner:
         counts and an estimator seeded from :attr:`rng` now. The learner takes more evidence
         meanwhile; :meth:`finish_fit` installs what the job gives, in the order started."""
         seed = int(self.rng.integers(2 ** 63 - 1))
-        return FitJob(self._estimator(random_state=seed), self.stats.copy())
+        if self.sensor is None:
+            return FitJob(self._estimator(random_state=seed), self.stats.copy())
+        return FitJob(ObservedImitationEM(self.n_states, self.n_actions, self.sensor,
+                                          factoring=self.factoring, random_state=seed,
+                                          **self.em_options),
+                      self.stats.copy(), self.observations.copy())
 
     def finish_fit(self, fitted: "Fitted") -> FitReport:
         """Make a finished job's estimate the current one."""
@@ -327,7 +349,10 @@ class ImitationLearner:
                 **{f"em.{name}": value for name, value in self.em_options.items()}}
 
     def to_state(self) -> LearnerState:
-        """Everything the learner knows, as copies."""
+        """Everything the learner knows, as copies (a learner with a sensor: not yet, its
+        observations have no place in the state)."""
+        if self.sensor is not None:
+            raise ValueError("the state of a learner with a sensor is not supported yet")
         return LearnerState(self.settings, self.factoring, self.stats.to_arrays(),
                             self.mentor_stream.to_state(), self.observer_stream.to_state(),
                             dict(self.rejected), self.fits, self.rng.bit_generator.state,
@@ -409,9 +434,13 @@ class FitJob:
 
     estimator: ImitationEM
     stats: TransitionCounts
+    #: the mentor's observations, for a learner with a sensor (its estimator is observed EM)
+    observations: MentorObservations | None = None
 
     def run(self) -> Fitted:
-        return Fitted(self.estimator.fit(self.stats), self.stats)
+        if self.observations is None:
+            return Fitted(self.estimator.fit(self.stats), self.stats)
+        return Fitted(self.estimator.fit(self.stats, self.observations), self.stats)
 
 
 def _check_estimate(model: ImitationEM) -> None:
