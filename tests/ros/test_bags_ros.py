@@ -22,6 +22,7 @@ from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import spin_until
+from support.bag_support import rosbags_convert
 from support.ros_support import node_command, params_file
 
 pytestmark = pytest.mark.ros
@@ -202,8 +203,12 @@ def test_learn_reports_a_bad_bag_in_one_line(tmp_path, capsys):
     assert "no bag at" in capsys.readouterr().err
 
 
-def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, monitor, tmp_path):
-    path, config, _ = protocol_bag
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, monitor, tmp_path,
+                                                       storage):
+    recorded, config, _ = protocol_bag
+    # (a sqlite3 copy made by rosbags-convert: the replayer reads it through rosbags)
+    path = recorded if storage == "mcap" else rosbags_convert(recorded, tmp_path / "sqlite3")
     node, executor = monitor
     run_config = RunConfig(config, model="factored")
     params = params_file(tmp_path / "params.yaml", run_config.parameters())
@@ -213,7 +218,7 @@ def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, moni
     assert spin_until(executor, lambda: node.fits, 30, nodes.alive), nodes.describe()
     nodes.start("replayer", node_command("replayer", "-p", f"bag:={path}", "-p", "rate:=0.0",
                                          "-p", "min_subscribers:=1"))
-    expected = refit(BagReader(path), run_config)
+    expected = refit(BagReader(recorded), run_config)
     assert spin_until(executor, lambda: node.last_T >= config.t_max, 60,
                       lambda: nodes.procs["em_learner"].poll() is None), nodes.describe()
     live = node.fits[-1]

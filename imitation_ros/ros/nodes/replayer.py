@@ -30,7 +30,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 
-from imitation_ros.bags import BagReader, DefinitionNotFound, message_class
+from imitation_ros.bags import DefinitionNotFound, message_class, open_bag
 from imitation_ros.errors import UserError
 from imitation_ros.ros.diagnostics import NodeHealth
 from imitation_ros.ros.qos import qos_from_dict
@@ -60,7 +60,9 @@ class Replayer(Node):
             raise UserError("parameter 'bag' is required")
         # a bad bag is a BagError, itself a UserError; so is a chunk past max_chunk_bytes, here
         # and while replaying
-        reader = BagReader(self.params.bag, max_chunk_bytes=self.params.max_chunk_bytes)
+        # (MCAP as we write it; sqlite3 and compressed bags, as rosbag2 also writes them,
+        # through rosbags)
+        reader = open_bag(self.params.bag, max_chunk_bytes=self.params.max_chunk_bytes)
         try:
             wanted = self.get_parameter("topics").value
         except ParameterUninitializedException:     # declared by type only: not given
