@@ -65,8 +65,10 @@ def test_ros2run_executables_talk_over_dds(install, nodes, monitor):
     env = {"PYTHONPATH": os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")]))}
     params = install / "imitation_ros/share/imitation_ros/config/imitation.yaml"
     for exe in EXECUTABLES:
+        # (the learner waits for the monitor here: a sync run of 400 steps is over in a second)
+        waits = ["-p", "min_subscribers:=1"] if exe == "em_learner" else []
         nodes.start(exe, [str(ros2run_path(install, exe)), "--ros-args", "--params-file",
-                          str(params), "-p", "t_max:=400"], env=env)
+                          str(params), "-p", "t_max:=400", *waits], env=env)
     assert spin_until(executor, lambda: node.last_T >= 400, timeout=60, alive=nodes.alive), \
         nodes.describe()
     assert node.fits[-1]["n_mentor"] == 400 and node.fits[-1]["n_observer"] == 400
