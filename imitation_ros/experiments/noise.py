@@ -32,12 +32,14 @@ from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.sensor import make_sensor
 from imitation_ros.experiments.fig2a import config_from_args
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.experiments.summary import mean_interval, write_outputs
+from imitation_ros.experiments.summary import em_fits, mean_interval, write_outputs
 from imitation_ros.learning.evaluation import mean_over, policy_errors
 from imitation_ros.seeding import component_rng
 
 LEARNERS = ("naive", "aware")
 METRICS = ("value_start_ratio", "pi_error_visited", "tau_error", "impossible", "fit_seconds")
+#: per run, summed over runs rather than averaged: the EM fits and how many converged
+FIT_COUNTS = ("fits", "converged")
 
 
 class SensedRun(ImitationRun):
@@ -66,9 +68,11 @@ class SensedRun(ImitationRun):
 
     def final(self) -> dict:
         """Run to t_max; the metrics at the end."""
-        seconds = 0.0
+        seconds, converged = 0.0, []
         for _ in range(self.config.t_max // self.config.step):
-            seconds += self.phase().fit_seconds
+            phase = self.phase()
+            seconds += phase.fit_seconds
+            converged.append(phase.converged)
         metrics = self.metrics()
         mentor_value = float(self.mentor.values[self.mdp.start_state])
         visited = np.zeros(self.mdp.n_states, dtype=bool)
@@ -78,7 +82,7 @@ class SensedRun(ImitationRun):
                                                             self.mentor.policy), visited),
                 "tau_error": metrics.tau_error,
                 "impossible": self.learner.rejected.get("mentor_impossible_transition", 0),
-                "fit_seconds": seconds}
+                "fit_seconds": seconds, "fits": len(converged), "converged": int(sum(converged))}
 
 
 def _one_run(task):
@@ -120,10 +124,12 @@ def run_experiment(config: ProtocolConfig, observation: str, noises, dropouts, m
         for name in METRICS:
             interval = mean_interval([[r[name]] for r in results])
             record[name] = {key: values[0] for key, values in interval.items()}
+        record["em_fits"] = em_fits(results)
         records.append(record)
     return {"config": {**config.to_dict(), "observation": observation, "noise": list(noises),
                        "dropout": list(dropouts), "models": list(models), "runs": runs},
             "mentor_value_start": float(mentor.values[mdp.start_state]),
+            "em_fits": em_fits([r["em_fits"] for r in records]),
             "results": records}
 
 
@@ -146,7 +152,7 @@ def summary_table(results: dict) -> str:
     """One line per record: the metrics' means and intervals."""
     noise_name = "sigma" if results["config"]["observation"] == "pose" else "rho"
     lines = [f"| {noise_name} | dropout | model | learner | V(start)/V* | π error (visited) | "
-             "τ error | impossible |", "|---|---|---|---|---|---|---|---|"]
+             "τ error | impossible | EM converged |", "|---|---|---|---|---|---|---|---|---|"]
 
     def cell(metric, digits=3):
         return f"{metric['mean']:.{digits}f} [{metric['lo']:.{digits}f}, {metric['hi']:.{digits}f}]"
@@ -154,5 +160,6 @@ def summary_table(results: dict) -> str:
     for r in results["results"]:
         lines.append(f"| {r['noise']} | {r['dropout']} | {r['model']} | {r['learner']} | "
                      f"{cell(r['value_start_ratio'])} | {cell(r['pi_error_visited'])} | "
-                     f"{cell(r['tau_error'])} | {r['impossible']['mean']:.0f} |")
+                     f"{cell(r['tau_error'])} | {r['impossible']['mean']:.0f} | "
+                     f"{100 * r['em_fits']['converged_share']:.0f}% |")
     return "\n".join(lines)

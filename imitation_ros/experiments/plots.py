@@ -9,6 +9,8 @@ import matplotlib
 matplotlib.use("Agg")   # files only; no display on robots or CI
 import matplotlib.pyplot as plt  # noqa: E402
 
+from imitation_ros.experiments.summary import em_fits  # noqa: E402
+
 MODEL_STYLE = {"unfactored": {"color": "tab:blue", "label": "unfactored"},
                "factored": {"color": "tab:orange", "label": "factored"}}
 
@@ -77,6 +79,12 @@ def _tail(curve: dict) -> dict:
 LEARNER_STYLE = {"naive": "--", "aware": "-"}
 
 
+def _converged_share(results: dict, model: str) -> float:
+    """The share of a noise run's EM fits of ``model`` that converged."""
+    return em_fits([r["em_fits"] for r in results["results"] if r["model"] == model])[
+        "converged_share"]
+
+
 def plot_noise(results: dict, path: Path) -> Path:
     """V(start)/V* and the pi^m error against the noise, one line per model, learner and
     dropout, with 95% intervals (``imitation-ros experiment noise``)."""
@@ -102,9 +110,11 @@ def plot_noise(results: dict, path: Path) -> Path:
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
+    shares = ", ".join(f"{model} {100 * _converged_share(results, model):.0f}%"
+                       for model in config["models"])
     fig.suptitle(f"Mentor seen through a sensor: {config['observation']} observations, "
                  f"T = {config['t_max']}, {config['runs']} runs (mean and 95% interval; "
-                 "solid aware, dashed naive)")
+                 f"solid aware, dashed naive; EM fits converged: {shares})", fontsize=10)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

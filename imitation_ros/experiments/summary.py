@@ -25,6 +25,14 @@ def mean_interval(samples, axis: int = 0, confidence: float = 0.95) -> dict[str,
     return {"mean": _clean(mean), "lo": _clean(mean - half), "hi": _clean(mean + half)}
 
 
+def em_fits(counts: list[dict]) -> dict:
+    """The EM fits of some runs or records (each ``{"fits", "converged"}``) and the share that
+    converged before the iteration cap."""
+    fits = sum(c["fits"] for c in counts)
+    done = sum(c["converged"] for c in counts)
+    return {"fits": fits, "converged": done, "converged_share": done / fits if fits else 1.0}
+
+
 def _clean(values) -> list:
     """JSON-safe list: NaN becomes None."""
     return [None if np.isnan(v) else float(v) for v in np.atleast_1d(values)]
