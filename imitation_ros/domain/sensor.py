@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from typing import ClassVar, NamedTuple
 
 import numpy as np
-from scipy import special
+from scipy import optimize, special
 
 from imitation_ros.domain.gridmap import ACTION_OFFSETS, GridMap
 from imitation_ros.messages import cell_centre
@@ -146,6 +146,19 @@ class Sensor:
         the state posteriors (``posteriors[t]`` over ``supports[t].states``): the M-step of the
         noise parameter."""
         raise ValueError(f"{type(self).__name__} has no noise parameter")
+
+    def node_likelihood(self, observations, supports: list[Likelihood]) -> np.ndarray:
+        """P(o_t | s) under this model for the states of each ``supports[t]`` (the supports of
+        another noise value: a state this model does not allow gets 0), frame after frame: how
+        the EM re-weights its fixed lattice after a noise M-step."""
+        like = []
+        for observation, support in zip(observations, supports):
+            new = self.likelihood(observation)
+            found = np.clip(np.searchsorted(new.states, support.states), 0,
+                            max(len(new.states) - 1, 0))
+            hit = new.states[found] == support.states
+            like.append(np.where(hit, new.weights[found], 0.0))
+        return np.concatenate(like) if like else np.zeros(0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -295,6 +308,7 @@ class PoseSensor(Sensor):
     sigma: float = 0.5
     method: str = "centre"
     truncate: float = 3.0
+    noise_name = "sigma"
 
     def __post_init__(self):
         super().__post_init__()
@@ -308,6 +322,10 @@ class PoseSensor(Sensor):
     @property
     def noise(self) -> float:
         return self.sigma
+
+    def with_noise(self, value: float) -> "PoseSensor":
+        return type(self)(self.grid, sigma=float(value), method=self.method,
+                          truncate=self.truncate)
 
     @property
     def covariance(self) -> np.ndarray:
@@ -353,13 +371,7 @@ class PoseSensor(Sensor):
                 raise ValueError("the integral likelihood needs a diagonal covariance")
             sx, sy = math.sqrt(covariance[0, 0]), math.sqrt(covariance[1, 1])
             cx, cy = self.centres[locations].T
-
-            def mass(centre, at, s):
-                # P(cell's interval [centre - 0.5, centre + 0.5] | N(at, s^2))
-                return 0.5 * (special.erf((centre + 0.5 - at) / (s * math.sqrt(2))) -
-                              special.erf((centre - 0.5 - at) / (s * math.sqrt(2))))
-
-            weights = mass(cx, pose.x, sx) * mass(cy, pose.y, sy)
+            weights = self._cell_mass(cx - pose.x, sx) * self._cell_mass(cy - pose.y, sy)
             if not np.any(weights > 0):
                 weights = np.exp(-0.5 * (distance2[locations] - distance2[locations].min()))
         positive = weights > 0
@@ -372,6 +384,69 @@ class PoseSensor(Sensor):
         masks = np.arange(self.n_masks)
         return Likelihood((locations[:, None] * self.n_masks + masks).ravel(),
                           np.repeat(weights, self.n_masks))
+
+    def _offsets(self, observations, supports) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per node of the supports: the offset (dx, dy) of its cell's centre from the frame's
+        pose, and whether its frame depends on sigma (a pose without its own covariance)."""
+        sizes = np.array([len(s.states) for s in supports], dtype=np.int64)
+        own = np.array([o is not None and o.covariance is None for o in observations], bool)
+        xy = np.array([(o.x, o.y) if o is not None else (0.0, 0.0) for o in observations],
+                      dtype=np.float64).reshape(-1, 2)
+        states = np.concatenate([s.states for s in supports]) if supports else \
+            np.zeros(0, np.int64)
+        offset = self.centres[states // self.n_masks] - np.repeat(xy, sizes, axis=0)
+        return offset[:, 0], offset[:, 1], np.repeat(own, sizes)
+
+    def node_likelihood(self, observations, supports) -> np.ndarray:
+        # vectorised on the fixed supports: only the frames with the sensor's own sigma change
+        like = np.concatenate([s.weights for s in supports]) if supports else np.zeros(0)
+        dx, dy, own = self._offsets(observations, supports)
+        if not own.any():
+            return like
+        if self.method == "centre":
+            d2 = (dx[own] ** 2 + dy[own] ** 2) / self.sigma ** 2
+            # relative to each frame's nearest node where the density underflows (as likelihood)
+            sizes = np.array([len(s.states) for s in supports], dtype=np.int64)
+            frame = np.repeat(np.arange(len(supports)), sizes)[own]
+            nearest = np.full(len(supports), np.inf)
+            np.minimum.at(nearest, frame, d2)
+            under = (np.exp(-0.5 * nearest) == 0)[frame]
+            norm = np.where(under, 1.0, 1.0 / (2 * math.pi * self.sigma ** 2))
+            like[own] = norm * np.exp(-0.5 * (d2 - np.where(under, nearest[frame], 0.0)))
+        else:
+            like[own] = self._cell_mass(dx[own], self.sigma) * self._cell_mass(dy[own],
+                                                                              self.sigma)
+        return like
+
+    @staticmethod
+    def _cell_mass(offset: np.ndarray, sigma: float) -> np.ndarray:
+        """P(a cell's interval [offset - 0.5, offset + 0.5] around the report | N(0, sigma^2))."""
+        root = sigma * math.sqrt(2)
+        return 0.5 * (special.erf((offset + 0.5) / root) - special.erf((offset - 0.5) / root))
+
+    def fit_noise(self, observations, supports, posteriors) -> float:
+        """sigma's M-step. ``"centre"``: log P(o | s) = -log(2 pi sigma^2) - |o - c(s)|^2 /
+        (2 sigma^2), so sigma^2 = E[|o - c(s)|^2] / 2 over the frames with the sensor's own
+        covariance; ``"integral"``: the expected log cell mass maximised numerically."""
+        dx, dy, own = self._offsets(observations, supports)
+        weight = np.concatenate(posteriors)[own] if posteriors else np.zeros(0)
+        dx, dy = dx[own], dy[own]
+        total = float(weight.sum())
+        if total <= 0:
+            return self.sigma
+        if self.method == "centre":
+            return math.sqrt(float(np.dot(weight, dx ** 2 + dy ** 2)) / (2 * total))
+
+        def minus_expected_log_mass(log_sigma):
+            sigma = math.exp(log_sigma)
+            with np.errstate(divide="ignore"):
+                mass = self._cell_mass(dx, sigma) * self._cell_mass(dy, sigma)
+                return -float(np.dot(weight, np.log(np.maximum(mass, 1e-300))))
+
+        found = optimize.minimize_scalar(minus_expected_log_mass, method="bounded",
+                                         bounds=(math.log(1e-3), math.log(100.0)),
+                                         options={"xatol": 1e-8})
+        return float(math.exp(found.x))
 
     def naive_state(self, observation) -> int | None:
         """The state of the cell the pose falls in (the nearest open cell if in a wall or off
@@ -425,6 +500,9 @@ class Dropout(Sensor):
 
     def fit_noise(self, observations, supports, posteriors) -> float:
         return self.inner.fit_noise(observations, supports, posteriors)
+
+    def node_likelihood(self, observations, supports) -> np.ndarray:
+        return self.inner.node_likelihood(observations, supports)
 
 
 def make_sensor(grid: GridMap, observation: str = "exact", noise: float = 0.0,

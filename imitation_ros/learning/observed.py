@@ -308,11 +308,4 @@ class ObservedImitationEM(ImitationEM):
         posteriors = [node_posterior[starts[t]:starts[t + 1]] for t in range(len(starts) - 1)]
         value = self._sensor.fit_noise(self._observations, lattice.supports, posteriors)
         self._sensor = self.sensor.with_noise(value)
-        like = []
-        for observation, support in zip(self._observations, lattice.supports):
-            new = self._sensor.likelihood(observation)
-            found = np.searchsorted(new.states, support.states)
-            found = np.clip(found, 0, max(len(new.states) - 1, 0))
-            hit = new.states[found] == support.states
-            like.append(np.where(hit, new.weights[found], 0.0))
-        self._node_like = np.concatenate(like) if like else np.zeros(0)
+        self._node_like = self._sensor.node_likelihood(self._observations, lattice.supports)

@@ -313,7 +313,79 @@ def test_rho_is_recovered_when_learned(mdp):
     assert np.all(np.diff(history) >= -1e-9 * np.abs(history[1:]))
 
 
-def test_a_pose_sensor_has_no_noise_to_learn(mdp):
+@pytest.mark.heavy
+def test_sigma_is_recovered_when_learned(mdp):
+    """sigma's EM, started above the truth (the support is the initial sigma's 3 sigma): 100
+    iterations bring 0.6 to within 0.02 of 0.4 (T = 2000; measured 0.404)."""
+    states, stats, _ = simulate(mdp, 2000, seed=7)
+    observations = observe(PoseSensor(mdp.grid, sigma=0.4), states, seed=8)
+    model = ObservedImitationEM(mdp.n_states, mdp.n_actions, PoseSensor(mdp.grid, sigma=0.6),
+                                factoring=mdp.factoring(), learn_noise=True, n_iter=100, tol=0.0,
+                                random_state=1).fit(stats, observations)
+    assert abs(model.noise_ - 0.4) < 0.02
+    history = np.array(model.monitor_.history)
+    assert np.all(np.diff(history) >= -1e-9 * np.abs(history[1:]))
+
+
+@pytest.mark.parametrize("method", ["centre", "integral"])
+def test_pose_node_likelihood_is_the_likelihood_on_a_fixed_support(mdp, method):
+    """The vectorised re-weighting equals the likelihood computed per frame: at the support's own
+    sigma exactly its weights; at another sigma the likelihood of that sigma where it allows
+    the state, a tracker's own covariance and missing frames untouched."""
+    rng = np.random.default_rng(3)
+    wide = PoseSensor(mdp.grid, sigma=0.8, method=method)
+    frames = [wide.sample(int(s), rng) for s in rng.integers(mdp.n_states, size=30)]
+    frames[4] = None
+    frames[7] = wide.observe(frames[7].x, frames[7].y, [[0.2, 0.0], [0.0, 0.3]])
+    supports = [wide.likelihood(o) for o in frames]
+    assert np.allclose(wide.node_likelihood(frames, supports),
+                       np.concatenate([s.weights for s in supports]), rtol=1e-12, atol=0)
+    narrow = wide.with_noise(0.45)
+    like = narrow.node_likelihood(frames, supports)
+    start = 0
+    for t, (o, support) in enumerate(zip(frames, supports)):
+        got = like[start:start + len(support.states)]
+        start += len(support.states)
+        if o is None or t == 7:
+            assert np.array_equal(got, support.weights)
+            continue
+        if method == "centre":
+            d2 = np.sum((wide.centres[support.states // wide.n_masks] - [o.x, o.y]) ** 2, axis=1)
+            expected = np.exp(-0.5 * d2 / 0.45 ** 2) / (2 * math.pi * 0.45 ** 2)
+        else:
+            expected = np.array([np.prod([0.5 * (math.erf((c - p + 0.5) / (0.45 * math.sqrt(2)))
+                                                 - math.erf((c - p - 0.5) / (0.45 * math.sqrt(2))))
+                                          for c, p in zip(wide.centres[s // wide.n_masks],
+                                                          (o.x, o.y))])
+                                 for s in support.states])
+        assert np.allclose(got, expected, rtol=1e-9, atol=1e-300)
+
+
+def test_sigma_m_step_on_known_states_is_the_sample_estimate(mdp):
+    """With the posterior a point mass on the true cell, the centre M-step is the maximum
+    likelihood sigma of the offsets: sqrt(mean |o - c|^2 / 2); the integral M-step maximises the
+    cell masses (checked against a grid of sigmas)."""
+    rng = np.random.default_rng(4)
+    sensor = PoseSensor(mdp.grid, sigma=0.35, truncate=10)    # every true cell in the support
+    states = rng.integers(mdp.n_states, size=400)
+    frames = [sensor.sample(int(s), rng) for s in states]
+    supports = [sensor.likelihood(o) for o in frames]
+    posteriors = [(support.states == s).astype(float) for support, s in zip(supports, states)]
+    offsets = np.array([np.subtract((o.x, o.y), sensor.position(s)) for o, s in zip(frames,
+                                                                                    states)])
+    assert all(p.sum() == 1 for p in posteriors)
+    assert sensor.fit_noise(frames, supports, posteriors) == pytest.approx(
+        math.sqrt(np.mean(np.sum(offsets ** 2, axis=1)) / 2), rel=1e-12)
+    integral = PoseSensor(mdp.grid, sigma=0.35, method="integral", truncate=10)
+
+    def log_mass(sigma):
+        return np.sum(np.log(integral._cell_mass(offsets, sigma)))
+
+    best = integral.fit_noise(frames, supports, posteriors)
+    assert log_mass(best) >= max(log_mass(s) for s in np.linspace(0.1, 1.0, 200)) - 1e-9
+
+
+def test_an_exact_sensor_has_no_noise_to_learn(mdp):
     with pytest.raises(ValueError, match="no noise parameter"):
-        ObservedImitationEM(mdp.n_states, mdp.n_actions, PoseSensor(mdp.grid, sigma=0.3),
+        ObservedImitationEM(mdp.n_states, mdp.n_actions, ExactSensor(mdp.grid),
                             learn_noise=True)
