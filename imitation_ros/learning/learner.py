@@ -17,7 +17,7 @@ from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
 from imitation_ros.domain.sensor import Sensor
 from imitation_ros.learning.em import EMState, ImitationEM
-from imitation_ros.learning.observed import MentorObservations, ObservedImitationEM
+from imitation_ros.learning.observed import MentorObservations, ObservedImitationEM, SettledPast
 from imitation_ros.learning.statistics import TransitionCounts
 from imitation_ros.messages import NORMALISED_TOL
 
@@ -216,12 +216,15 @@ class ImitationLearner:
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None = None,
                  rng: np.random.Generator | None = None,
                  max_step_jump: int = settings.default("max_step_jump"),
-                 sensor: Sensor | None = None, **em_options):
+                 sensor: Sensor | None = None, window: int | None = None, **em_options):
         self.n_states, self.n_actions, self.factoring = n_states, n_actions, factoring
         # with a sensor the mentor arrives as observations (observe_mentor_observation) and
         # each refit is the forward-backward EM of learning/observed.py
         self.sensor = sensor
         self.observations = MentorObservations()
+        # with a sensor: refits smooth only the last ``window`` frames, the older ones settled
+        # (ObservedImitationEM's window); None: every refit is a full forward-backward
+        self.window = window
         self.rng = rng if rng is not None else np.random.default_rng()
         self.max_step_jump = max_step_jump
         self.em_options = em_options
@@ -326,8 +329,9 @@ class ImitationLearner:
             return FitJob(self._estimator(random_state=seed), self.stats.copy())
         return FitJob(ObservedImitationEM(self.n_states, self.n_actions, self.sensor,
                                           factoring=self.factoring, random_state=seed,
-                                          **self.em_options),
-                      self.stats.copy(), self.observations.copy())
+                                          window=self.window, **self.em_options),
+                      self.stats.copy(), self.observations.copy(),
+                      getattr(self.model, "settled_", None))
 
     def finish_fit(self, fitted: "Fitted") -> FitReport:
         """Make a finished job's estimate the current one."""
@@ -436,11 +440,14 @@ class FitJob:
     stats: TransitionCounts
     #: the mentor's observations, for a learner with a sensor (its estimator is observed EM)
     observations: MentorObservations | None = None
+    #: a windowed observed EM: the past the previous fit settled (None: a full fit)
+    settled: SettledPast | None = None
 
     def run(self) -> Fitted:
         if self.observations is None:
             return Fitted(self.estimator.fit(self.stats), self.stats)
-        return Fitted(self.estimator.fit(self.stats, self.observations), self.stats)
+        return Fitted(self.estimator.fit(self.stats, self.observations, settled=self.settled),
+                      self.stats)
 
 
 def _check_estimate(model: ImitationEM) -> None:

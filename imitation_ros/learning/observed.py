@@ -26,7 +26,7 @@ initialisation, same iterations) up to rounding.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numba
 import numpy as np
@@ -94,6 +94,10 @@ class Lattice:
     edge_pair: np.ndarray
     pairs: np.ndarray
     supports: list[Likelihood]
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_start) - 1
 
     @property
     def n_edges(self) -> int:
@@ -241,6 +245,65 @@ def forward_backward(node_like, frame_start, segment_first, edge_start, edge_sou
     return alpha, beta, scale, posterior
 
 
+@numba.njit(cache=True)
+def _edge_posteriors(node_like, frame_start, edge_start, edge_source, edge_target, edge_pair,
+                     pair_weight, alpha, beta, scale, first_frame, last_frame):
+    """The expected crossings of each pair by the edges into frames [first_frame, last_frame)
+    alone (from a :func:`forward_backward` run's alpha, beta and scale)."""
+    posterior = np.zeros(len(pair_weight))
+    for t in range(max(first_frame, 1), last_frame):
+        if scale[t] <= 0:
+            continue
+        for e in range(edge_start[t], edge_start[t + 1]):
+            j = edge_target[e]
+            posterior[edge_pair[e]] += (alpha[edge_source[e]] * pair_weight[edge_pair[e]] *
+                                        node_like[j] * beta[j] / scale[t])
+    return posterior
+
+
+@dataclass(frozen=True)
+class SettledPast:
+    """The mentor's frames before ``n_frames``, summed up for a windowed fit: the expected
+    crossings of each pair (``pair_keys`` s * S + s', ``pair_counts``), their log-likelihood,
+    the forward message at frame ``n_frames - 1`` (``boundary``: the states of that frame's
+    support and their filtered probabilities; None before any frame is settled) and the
+    estimate (``pi``, ``tau``) of the fit that left it, which settles the next frames."""
+
+    n_frames: int
+    pair_keys: np.ndarray
+    pair_counts: np.ndarray
+    log_likelihood: float
+    boundary: Likelihood | None
+    pi: np.ndarray
+    tau: object
+
+
+def chain_weights(pairs: np.ndarray, pi: np.ndarray, tau,
+                  factoring: LocationFactoring | None) -> np.ndarray:
+    """P(s' | s) = sum_a pi(a | s) tau(s' | s, a) of each pair (s, s') of ``pairs`` [J, 2], with
+    a fitted ``pi`` [S, A] and ``tau`` (:class:`~imitation_ros.learning.em.DynamicsEstimate`;
+    factored: over locations, the flags following by the CPT)."""
+    s, s_next = pairs[:, 0], pairs[:, 1]
+    if factoring is None:
+        context, outcome = s, s_next
+    else:
+        context, outcome = factoring.location_of_state[s], factoring.location_of_state[s_next]
+    actions = np.arange(pi.shape[1])
+    return np.sum(pi[s] * tau.prob(context[:, None], actions[None, :], outcome[:, None]), axis=1)
+
+
+def _tail(observations: MentorObservations, start: int) -> MentorObservations:
+    """The frames from ``start`` on, with their segments (the first frame opens one)."""
+    tail = MentorObservations()
+    seen = 0
+    for segment in observations.segments:
+        if seen + len(segment) > start:
+            tail.segments.append(list(segment[max(start - seen, 0):]))
+        seen += len(segment)
+    tail.last_step = observations.last_step
+    return tail
+
+
 # -- the estimator ---------------------------------------------------------------------------------
 class ObservedImitationEM(ImitationEM):
     """:class:`ImitationEM` with the mentor seen through ``sensor``: :meth:`fit` takes the
@@ -250,29 +313,64 @@ class ObservedImitationEM(ImitationEM):
 
     ``learn_noise``: also estimate the sensor's one noise parameter (rho or sigma) by EM,
     starting from the sensor's value; its support stays that of the initial value.
+
+    ``window``: bound a fit's cost in a long run. With ``fit(..., settled=previous.settled_)``
+    only the last ``window`` frames are re-smoothed at every iteration; the frames before are
+    the settled past (:class:`SettledPast`), their expected pair crossings fixed once, with the
+    previous fit's estimate and every frame seen so far, and added to the window's at every
+    E-step (their actions are still re-split by the current (pi, tau), as observed pairs are).
+    A fit without ``settled`` is a full one. After a fit ``settled_`` is what the next fit takes.
+    None (the default): every fit is full.
     """
 
     def __init__(self, n_states: int, n_actions: int, sensor: Sensor,
                  factoring: LocationFactoring | None = None, learn_noise: bool = False,
-                 **options):
+                 window: int | None = None, **options):
         super().__init__(n_states, n_actions, factoring=factoring, **options)
         if sensor.n_states != n_states:
             raise ValueError(f"the sensor is for {sensor.n_states} states, the model for "
                              f"{n_states}")
         if learn_noise and sensor.noise_name is None:
             raise ValueError(f"{type(sensor).__name__} has no noise parameter to learn")
-        self.sensor, self.learn_noise = sensor, learn_noise
+        if window is not None and window < 1:
+            raise ValueError(f"window must be >= 1 frame, got {window}")
+        if window is not None and learn_noise:
+            raise ValueError("learn_noise with a window is not supported (the settled frames "
+                             "would need their own noise statistics)")
+        self.sensor, self.learn_noise, self.window = sensor, learn_noise, window
 
-    def fit(self, stats: TransitionCounts,
-            observations: MentorObservations) -> "ObservedImitationEM":
+    def fit(self, stats: TransitionCounts, observations: MentorObservations,
+            settled: SettledPast | None = None) -> "ObservedImitationEM":
         self._check_stats(stats)
         started = time.perf_counter()
         self._sensor = self.sensor
+        if self.window is not None and settled is not None:
+            if settled.n_frames > observations.n_frames:
+                raise ValueError(f"{settled.n_frames} frames settled, only "
+                                 f"{observations.n_frames} observed")
+            settled = self._settle(observations, settled,
+                                   max(settled.n_frames, observations.n_frames - self.window))
+        else:
+            settled = None
+        start = 0 if settled is None else settled.n_frames
+        self.lattice_ = lattice = self._window_lattice(observations, settled)
         self._observations = observations.frames()
-        self.lattice_ = lattice = build_lattice(observations, self.sensor, self.factoring)
-        arrays = stats.to_arrays()
         n_states = self.n_states
         pair_keys = lattice.pairs[:, 0] * n_states + lattice.pairs[:, 1]
+        self._settled_counts = np.zeros(len(pair_keys))
+        self._settled_log_likelihood = 0.0
+        if settled is not None and len(settled.pair_keys):
+            # the settled pairs join the window's: one list of the evidence's mentor pairs
+            union = np.union1d(pair_keys, settled.pair_keys)
+            lattice = self.lattice_ = replace(
+                lattice, pairs=np.stack(np.divmod(union, n_states), axis=1).astype(np.int64),
+                edge_pair=np.searchsorted(union, pair_keys)[lattice.edge_pair].astype(np.int32))
+            pair_keys = union
+            self._settled_counts = np.zeros(len(union))
+            self._settled_counts[np.searchsorted(union, settled.pair_keys)] = settled.pair_counts
+        if settled is not None:
+            self._settled_log_likelihood = settled.log_likelihood
+        arrays = stats.to_arrays()
         arrays.update(mentor_keys=pair_keys, mentor_counts=np.ones(len(pair_keys), np.int64))
         ev = _Evidence(TransitionCounts.from_arrays(arrays), self.factoring)
         # the initial responsibilities are weighted by the pairs' counts under a flat chain
@@ -281,21 +379,71 @@ class ObservedImitationEM(ImitationEM):
         self._fit_evidence(ev, first_counts, started,
                            scale=float(observations.n_frames + stats.n_observer))
         self.noise_ = self._sensor.noise
+        if self.window is not None:
+            past = settled or SettledPast(0, np.zeros(0, np.int64), np.zeros(0), 0.0, None,
+                                          self.pi_, self.tau_)
+            self.settled_ = replace(past, pi=self.pi_, tau=self.tau_)
+        self.window_start_ = start
         return self
+
+    def _window_lattice(self, observations: MentorObservations,
+                        settled: SettledPast | None) -> Lattice:
+        """The lattice of the frames from ``settled.n_frames`` on (all without ``settled``),
+        led by the boundary frame whose 'likelihood' is the settled forward message."""
+        if settled is None or settled.boundary is None:
+            return build_lattice(observations, self.sensor, self.factoring)
+        tail = _tail(observations, settled.n_frames - 1)
+        lattice = build_lattice(tail, self.sensor, self.factoring)
+        boundary = settled.boundary
+        like = lattice.node_like.copy()
+        first = lattice.node_state[:lattice.frame_start[1]]
+        found = np.searchsorted(boundary.states, first)
+        like[:lattice.frame_start[1]] = boundary.weights[np.clip(found, 0,
+                                                                 len(boundary.states) - 1)]
+        return replace(lattice, node_like=like)
+
+    def _settle(self, observations: MentorObservations, settled: SettledPast,
+                cut: int) -> SettledPast:
+        """``settled`` with the frames before ``cut`` added: one forward-backward from its
+        boundary over every frame seen, with the estimate of the fit that left it."""
+        if cut <= settled.n_frames:
+            return settled
+        lattice = self._window_lattice(observations, settled)
+        offset = settled.n_frames - 1 if settled.boundary is not None else 0
+        s, s_next = lattice.pairs[:, 0], lattice.pairs[:, 1]
+        weight = chain_weights(lattice.pairs, settled.pi, settled.tau, self.factoring)
+        args = (lattice.node_like, lattice.frame_start, lattice.segment_first,
+                lattice.edge_start, lattice.edge_source, lattice.edge_target, lattice.edge_pair)
+        alpha, beta, scale, _ = forward_backward(*args, weight)
+        first, last = settled.n_frames - offset, cut - offset
+        crossings = _edge_posteriors(lattice.node_like, lattice.frame_start, lattice.edge_start,
+                                     lattice.edge_source, lattice.edge_target,
+                                     lattice.edge_pair, weight, alpha, beta, scale, first, last)
+        keys = np.concatenate([settled.pair_keys, s * self.n_states + s_next])
+        keys, inverse = np.unique(keys, return_inverse=True)
+        counts = np.bincount(inverse, weights=np.concatenate([settled.pair_counts, crossings]),
+                             minlength=len(keys))
+        with np.errstate(divide="ignore"):
+            log_likelihood = settled.log_likelihood + float(np.sum(np.log(scale[first:last])))
+        nodes = slice(lattice.frame_start[last - 1], lattice.frame_start[last])
+        boundary = Likelihood(lattice.node_state[nodes].copy(), alpha[nodes].copy())
+        return SettledPast(cut, keys, counts, log_likelihood, boundary, settled.pi,
+                           settled.tau)
 
     def _run(self, pair_weight: np.ndarray):
         lattice = self.lattice_
         like = lattice.node_like if self._sensor is self.sensor else self._node_like
-        return forward_backward(like, lattice.frame_start, lattice.segment_first,
-                                lattice.edge_start, lattice.edge_source, lattice.edge_target,
-                                lattice.edge_pair, pair_weight)
+        alpha, beta, scale, posterior = forward_backward(
+            like, lattice.frame_start, lattice.segment_first, lattice.edge_start,
+            lattice.edge_source, lattice.edge_target, lattice.edge_pair, pair_weight)
+        return alpha, beta, scale, posterior + self._settled_counts
 
     def _mentor_expectations(self, ev: _Evidence, params: _Parameters):
         joint = params.pi[ev.mentor_state_index] * params.values[ev.mentor_key_index]   # [J, A]
         weight = joint.sum(axis=1)
         alpha, beta, scale, posterior = self._run(weight)
         with np.errstate(divide="ignore", invalid="ignore"):
-            ll = float(np.sum(np.log(scale)))
+            ll = float(np.sum(np.log(scale))) + self._settled_log_likelihood
             weighted = np.nan_to_num(posterior[:, None] * joint / weight[:, None])
         if self.learn_noise:
             self._update_noise(alpha * beta)
