@@ -41,9 +41,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--observation", choices=OBSERVATIONS, default="cell",
                         help="what the sensor reports: the cell with the flags (cell), the cell "
                              "only (location), a position in the map frame (pose) (cell)")
-    parser.add_argument("--noise", type=_fractions, default=(0.0, 0.1, 0.2, 0.3),
+    parser.add_argument("--noise", type=_fractions, default=(0.0, 0.05, 0.1, 0.2, 0.3),
                         help="noise levels: rho for cell and location, sigma in cells for pose "
-                             "(0,0.1,0.2,0.3)")
+                             "(0,0.05,0.1,0.2,0.3)")
     parser.add_argument("--dropout", type=_fractions, default=(0.0,),
                         help="probabilities of a missing frame (0)")
     parser.add_argument("--models", type=_models, default=settings.MODELS,
