@@ -113,7 +113,7 @@ def plot_noise(results: dict, path: Path) -> Path:
     shares = ", ".join(f"{model} {100 * _converged_share(results, model):.0f}%"
                        for model in config["models"])
     fig.suptitle(f"Mentor seen through a sensor: {config['observation']} observations, "
-                 f"T = {config['t_max']}, {config['runs']} runs (mean and 95% interval; "
+                 f"T = {config['t_max']}, {config['runs']} runs\n(mean and 95% interval; "
                  f"solid aware, dashed naive; EM fits converged: {shares})", fontsize=10)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
