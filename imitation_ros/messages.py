@@ -152,10 +152,16 @@ def decode_experience(msg) -> Experience:
     return Experience(int(step), _flag(start, OBSERVER_EXPERIENCE), int(state), int(action))
 
 
+def _check_shape(what: str, found: tuple, expected) -> None:
+    """A decoded array must have the shape the caller expects, if it gave one."""
+    if expected is not None and tuple(found) != tuple(expected):
+        raise ContractError("bad_layout", f"{what}: shape {tuple(found)}, expected "
+                                          f"{tuple(expected)}")
+
+
 def _decode_float_array(msg, labels, what: str, shape=None) -> np.ndarray:
     sizes = _check_dims(msg, labels, what)
-    if shape is not None and tuple(shape) != sizes:
-        raise ContractError("bad_layout", f"{what}: shape {sizes}, expected {tuple(shape)}")
+    _check_shape(what, sizes, shape)
     values = np.array(msg.data, dtype=np.float64).reshape(sizes)
     _check_distributions(values, what)
     return values
@@ -261,9 +267,7 @@ def decode_policy(msg, shape: tuple[int, int] | None = None) -> CompactPolicy:
         policy = CompactPolicy.of(_decode_float_array(msg, POLICY_LABELS, POLICY))
     else:
         policy = _decode_compact_policy(msg)
-    if shape is not None and policy.shape != tuple(shape):
-        raise ContractError("bad_layout", f"{POLICY}: shape {policy.shape}, expected "
-                                          f"{tuple(shape)}")
+    _check_shape(POLICY, policy.shape, shape)
     return policy
 
 
@@ -387,9 +391,7 @@ def decode_dynamics(msg, shape: tuple[int, int, int] | None = None) -> CompactDy
         dynamics = CompactDynamics.of(dense)
     else:
         dynamics = _decode_compact_dynamics(msg)
-    if shape is not None and dynamics.shape != tuple(shape):
-        raise ContractError("bad_layout", f"{DYNAMICS}: shape {dynamics.shape}, expected "
-                                          f"{tuple(shape)}")
+    _check_shape(DYNAMICS, dynamics.shape, shape)
     return dynamics
 
 
