@@ -1,6 +1,7 @@
 """The topic contract's encode/decode: exact round trips, and layout errors with their kind."""
 
 import array
+import re
 
 import numpy as np
 import pytest
@@ -104,6 +105,22 @@ def test_dynamics_round_trip_is_exact_and_follows_the_counts():
     broken = contract.encode_dynamics(tau)
     broken.data[-2] = 6 * 4 * 6   # a key out of range
     assert _kind(contract.decode_dynamics, broken) == "bad_value"
+
+
+def test_an_estimate_of_another_shape_is_refused_in_every_layout():
+    pi = np.full((5, 4), 0.25)
+    pi[2] = [0.7, 0.1, 0.1, 0.1]
+    tau = contract.CompactDynamics.of(np.full((5, 4, 5), 0.2))
+    cases = [(contract.decode_policy, contract.encode_policy(pi), (6, 4)),
+             (contract.decode_policy, contract.encode_dense_policy(pi), (5, 3)),
+             (contract.decode_dynamics, contract.encode_dynamics(tau), (5, 4, 6)),
+             (contract.decode_dynamics, contract.encode_dense_dynamics(tau.dense()), (4, 4, 4))]
+    for decode, msg, shape in cases:
+        with pytest.raises(contract.ContractError, match=re.escape(f"expected {shape}")) as info:
+            decode(msg, shape)
+        assert info.value.kind == "bad_layout"
+        found = decode(msg).shape
+        assert found != shape and decode(msg, found).shape == found
 
 
 def _kind(decode, msg):
