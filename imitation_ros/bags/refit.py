@@ -182,7 +182,8 @@ def refit(reader, config, namespace: str = "", live: bool = True,
     result = {
         "seed": config.protocol.seed, "fits": learner.fits,
         "n_states": learner.n_states, "n_actions": learner.n_actions,
-        "pi_hat": learner.pi_hat.tolist(), "tau_hat": compact_dynamics_json(session.dynamics()),
+        "pi_hat": compact_policy_json(learner.pi_hat),
+        "tau_hat": compact_dynamics_json(session.dynamics()),
         "counts": {"n_mentor": learner.stats.n_mentor, "n_observer": learner.stats.n_observer,
                    "n_distinct": learner.stats.n_distinct,
                    "rejected": dict(learner.rejected)},
@@ -263,6 +264,25 @@ def recorded_outputs(reader, topics: dict, session) -> dict:
 def _fit_number(value) -> int:
     """A diagnostics' fit number, 0 for anything but an int (a forged one)."""
     return value if isinstance(value, int) and not isinstance(value, bool) else 0
+
+
+def compact_policy_json(policy) -> dict:
+    """A policy ([S, A] or compact) in the compact form of learner/policy, as plain JSON values:
+    the rows that are not uniform, by state (its size follows what was learnt, not S)."""
+    compact = messages.CompactPolicy.of(policy)
+    return {"n_states": compact.n_states, "default": compact.default.tolist(),
+            "states": compact.states.tolist(), "rows": compact.rows.tolist()}
+
+
+def policy_from_json(values) -> messages.CompactPolicy:
+    """:func:`compact_policy_json` back (``.dense()`` is the [S, A] array); the dense [S, A]
+    list that ``learn`` wrote before is read too."""
+    if isinstance(values, list):
+        return messages.CompactPolicy.of(np.asarray(values, dtype=float))
+    default = np.asarray(values["default"], dtype=float)
+    return messages.CompactPolicy(
+        int(values["n_states"]), default, np.asarray(values["states"], dtype=np.int64),
+        np.asarray(values["rows"], dtype=float).reshape(-1, len(default)))
 
 
 def compact_dynamics_json(tau) -> dict:

@@ -16,7 +16,7 @@ from std_msgs.msg import Int64MultiArray, String
 
 from imitation_ros.bags import BagReader, BagWriter, type_hash, type_name_of
 from imitation_ros.bags.format import METADATA_RECORD
-from imitation_ros.bags.refit import dynamics_from_json, refit
+from imitation_ros.bags.refit import dynamics_from_json, policy_from_json, refit
 from imitation_ros.cli.main import main
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
@@ -188,7 +188,7 @@ def test_learn_equals_the_core_learner_fed_directly(protocol_bag, tmp_path):
     path, config, run = protocol_bag
     result = refit(BagReader(path), RunConfig(config, model="factored"))
     assert result["fits"] == run.learner.fits == 3
-    np.testing.assert_array_equal(np.array(result["pi_hat"]), run.learner.pi_hat)
+    np.testing.assert_array_equal(policy_from_json(result["pi_hat"]).dense(), run.learner.pi_hat)
     np.testing.assert_array_equal(dynamics_from_json(result["tau_hat"]).dense(),
                                   run.learner.model.tau_.dense())
     assert result["counts"]["n_mentor"] == run.learner.stats.n_mentor == 300
@@ -224,7 +224,7 @@ def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, moni
     live = node.fits[-1]
     assert live["fit"] == expected["fits"] and live["mentor_gaps"] == 0
     assert live["log_likelihood"] == expected["fit_report"]["log_likelihood"]
-    pi_hat = np.array(expected["pi_hat"])
+    pi_hat = policy_from_json(expected["pi_hat"]).dense()
     # the last fit's policy travels on its own topic: wait for it
     assert spin_until(executor, lambda: node.policy is not None and
                       np.array_equal(node.policy, pi_hat), 10)

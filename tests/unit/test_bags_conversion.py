@@ -16,7 +16,7 @@ from rosbags.typesys import get_types_from_msg
 
 from imitation_ros.bags import BagReader, open_bag
 from imitation_ros.bags.format import METADATA_FILE, METADATA_RECORD
-from imitation_ros.bags.refit import recorded_config
+from imitation_ros.bags.refit import compact_policy_json, recorded_config
 from imitation_ros.cli.main import main
 from imitation_ros.config import ProtocolConfig, RunConfig
 from support.bag_support import rosbags_convert, settings_flags, write_live_bag
@@ -151,7 +151,7 @@ def test_learn_takes_the_settings_from_custom_data_alone_and_flags_override(tmp_
     assert done.returncode == 0 and "equals the live learner's final fit" in done.stdout, \
         done.stdout + done.stderr
     result = json.loads(out.read_text())["models"]["factored"]
-    assert result["fits"] == len(fits) == 4 and result["pi_hat"] == session.learner.pi_hat.tolist()
+    assert result["fits"] == len(fits) == 4 and result["pi_hat"] == compact_policy_json(session.learner.pi_hat)
     # a bare file keeps custom_data in its rosbag2 record
     (mcap,) = bag.glob("*.mcap")
     assert recorded_config(BagReader(mcap)) == CONFIG

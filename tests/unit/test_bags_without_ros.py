@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from imitation_ros.bags import BagReader
-from imitation_ros.bags.refit import dynamics_from_json
+from imitation_ros.bags.refit import dynamics_from_json, policy_from_json
 from imitation_ros.config import ProtocolConfig, RunConfig
+from imitation_ros.messages import CompactPolicy
 from support.bag_support import rosbags_convert, settings_flags, write_live_bag
 
 MODEL = "unfactored"
@@ -95,7 +96,11 @@ def test_info_repair_and_learn_run_with_ros_blocked(live_bag, tmp_path):
     assert "equals the live learner's final fit" in printed
     result = json.loads(estimates.read_text())["models"][MODEL]
     assert result["fits"] == session.learner.fits == 2
-    assert np.array_equal(result["pi_hat"], session.learner.pi_hat)
+    # (compact: the rows that are not uniform, as learner/policy carries them)
+    assert policy_from_json(result["pi_hat"]) == CompactPolicy.of(session.learner.pi_hat)
+    assert np.array_equal(policy_from_json(result["pi_hat"]).dense(), session.learner.pi_hat)
+    # (the dense [S, A] list an earlier learn wrote reads as the same policy)
+    assert policy_from_json(session.learner.pi_hat.tolist()) == policy_from_json(result["pi_hat"])
     assert np.array_equal(dynamics_from_json(result["tau_hat"]).dense(),
                           session.dynamics().dense())
     assert result["counts"]["rejected"] == {"mentor_bad_layout": 1}
