@@ -151,7 +151,8 @@ def test_learn_takes_the_settings_from_custom_data_alone_and_flags_override(tmp_
     assert done.returncode == 0 and "equals the live learner's final fit" in done.stdout, \
         done.stdout + done.stderr
     result = json.loads(out.read_text())["models"]["factored"]
-    assert result["fits"] == len(fits) == 4 and result["pi_hat"] == compact_policy_json(session.learner.pi_hat)
+    assert result["fits"] == len(fits) == 4
+    assert result["pi_hat"] == compact_policy_json(session.learner.pi_hat)
     # a bare file keeps custom_data in its rosbag2 record
     (mcap,) = bag.glob("*.mcap")
     assert recorded_config(BagReader(mcap)) == CONFIG
