@@ -1,7 +1,8 @@
 """The ROS system on a map of 99,968 states (781 open cells, 7 flags; docs/scale.md): `imitation-ros
 launch --map` in sync and in free mode, recorded; every topic's messages stay small (the policy
-and the dynamics compact); `learn` refits the sync bag to the live learner's final fit. Reduced
-size: T = 1000, a refit every 200 steps."""
+and the dynamics compact); `learn` refits the sync bag to the live learner's final fit, and the
+replayer feeds the sync bag as fast as it is taken to a live em_learner, which fits the same.
+Reduced size: T = 1000, a refit every 200 steps."""
 
 import subprocess
 import sys
@@ -11,8 +12,14 @@ import pytest
 
 from benchmarks.bench_scale import random_map
 from imitation_ros.bags import BagReader
+from imitation_ros.bags.refit import policy_from_json, refit
+from imitation_ros.config import RunConfig
 from imitation_ros.domain.gridmap import load_map
 from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.ros.launcher import RUN_FILE
+from imitation_ros.ros.monitor import spin_until
+from imitation_ros.ros.system import node_command
+from support.ros_support import params_file
 
 pytestmark = [pytest.mark.ros, pytest.mark.heavy]
 CLI = [sys.executable, "-m", "imitation_ros.cli.main"]
@@ -82,3 +89,34 @@ def test_launch_on_a_1e5_state_map_records_small_messages(tmp_path, launched, mo
                               timeout=600, cwd=tmp_path)
         assert done.returncode == 0, done.stderr
         assert "equals the live learner's final fit" in done.stdout, done.stdout
+
+
+def test_replaying_the_sync_bag_into_a_live_learner_equals_learn(tmp_path, launched, nodes,
+                                                                 monitor):
+    """The whole stream at once (rate 0): one stream may reach the learner hundreds of steps
+    ahead of the other (seen: 800), which sync mode holds back until the phase is complete."""
+    bag, _, _ = launched("sync")
+    node, executor = monitor
+    run = RunConfig.from_json((bag / RUN_FILE).read_text())
+    # (the estimates do not depend on the evaluation: the refit skips it)
+    expected = refit(BagReader(bag), run, evaluate=False)
+    assert expected["recorded"]["same_fit"] and expected["fits"] == T_MAX // STEP
+    params = params_file(tmp_path / "params.yaml", run.parameters())
+    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params),
+                                           "-p", "min_subscribers:=1"))
+    # its first estimate (before any data) says it is up: the mentor solved, the streams open
+    assert spin_until(executor, lambda: node.fits, 300, nodes.alive), nodes.describe()
+    nodes.start("replayer", node_command("replayer", "-p", f"bag:={bag}", "-p", "rate:=0.0",
+                                         "-p", "min_subscribers:=1", "-p",
+                                         "topics:=[/mentor/state, /observer/experience]"))
+    assert spin_until(executor, lambda: node.last_T >= T_MAX, 300,
+                      lambda: nodes.procs["em_learner"].poll() is None), nodes.describe()
+    live, report = node.fits[-1], expected["fit_report"]
+    keys = ("fit", "n_mentor", "n_observer", "log_likelihood", "em_iterations", "mentor_gaps",
+            "observer_gaps", "rejected")
+    assert {k: live[k] for k in keys} == {k: report[k] for k in keys}
+    pi_hat = policy_from_json(expected["pi_hat"])
+    # the last fit's policy travels on its own topic: wait for it
+    assert spin_until(executor, lambda: node.policy == pi_hat, 30), nodes.describe()
+    assert nodes.procs["replayer"].wait(60) == 0, nodes.describe()
+    assert nodes.stop("em_learner") == 0, nodes.describe()
