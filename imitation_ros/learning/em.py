@@ -108,6 +108,14 @@ class EMState:
     scale: float
 
 
+def weighted_log_sum(weights: np.ndarray, probs: np.ndarray) -> float:
+    """sum(weights * log(probs)), with the same last bits on every machine. np.dot would hand a
+    long sum to BLAS, which splits it between its threads, so the result (and, where the
+    convergence test is on its edge, EM's iteration count) would follow the thread count."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return float(np.sum(weights * np.log(probs)))
+
+
 def _without_counts(n_outcomes: int, prior: float) -> float:
     """The M-step's probability of each outcome in a row without counts."""
     denom = prior * n_outcomes
@@ -234,15 +242,13 @@ class ImitationEM:
         evidence = joint.sum(axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             resp = joint / evidence[:, None]
-            ll = float(np.dot(ev.mentor_counts, np.log(evidence)))
+        ll = weighted_log_sum(ev.mentor_counts, evidence)
         return ev.mentor_counts[:, None] * np.nan_to_num(resp), ll
 
     def _e_step(self, ev: _Evidence, params: _Parameters):
         """Expected mentor counts, log-likelihood and objective of the parameters."""
         weighted, ll = self._mentor_expectations(ev, params)
-        with np.errstate(divide="ignore"):
-            ll += float(np.dot(ev.observer_counts,
-                               np.log(params.values[ev.observer_key_index])))
+        ll += weighted_log_sum(ev.observer_counts, params.values[ev.observer_key_index])
         return weighted, ll, self._log_prior(ev, params, ll)
 
     def _log_prior(self, ev: _Evidence, params: _Parameters, objective: float) -> float:
@@ -362,9 +368,8 @@ class ImitationEM:
         ctx, out = self._context_outcome
         joint = sum(self.pi_[ms, a] * self.tau_.prob(ctx(ms), a, out(mns))
                     for a in range(self.n_actions))
-        with np.errstate(divide="ignore"):
-            return float(np.dot(mc, np.log(joint)) +
-                         np.dot(oc, np.log(self.tau_.prob(ctx(os_), oa, out(ons)))))
+        return weighted_log_sum(mc, joint) + \
+            weighted_log_sum(oc, self.tau_.prob(ctx(os_), oa, out(ons)))
 
     @property
     def _context_outcome(self):

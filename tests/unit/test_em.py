@@ -4,6 +4,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from imitation_ros.config import ProtocolConfig
 from imitation_ros.control.planning import value_iteration
@@ -64,6 +65,26 @@ def test_score_is_the_fitted_log_likelihood():
     for factoring in (None, mdp.factoring()):
         model = ImitationEM(mdp.n_states, 4, factoring, random_state=0).fit(stats)
         assert model.score(stats) == pytest.approx(model.log_likelihood_, rel=1e-12)
+
+
+def test_a_fit_does_not_depend_on_the_blas_thread_count():
+    """A sum of more than 10^4 terms is one BLAS splits between its threads when np.dot does it:
+    20,000 mentor pairs here, so the log-likelihood, and with it where EM stops, would follow
+    the thread count in its last bits."""
+    rng = np.random.default_rng(3)
+    S, A = 2000, 4
+    stats = TransitionCounts(S, A)
+    for s, s_next in rng.integers(S, size=(20_000, 2)):
+        stats.add_mentor(s, s_next)
+    for s, a, s_next in zip(rng.integers(S, size=5000), rng.integers(A, size=5000),
+                            rng.integers(S, size=5000)):
+        stats.add_observer(s, a, s_next)
+    fits = []
+    for threads in (1, 2):
+        with threadpool_limits(threads):
+            model = ImitationEM(S, A, n_iter=5, tol=0, random_state=0).fit(stats)
+            fits.append((model.monitor_.history, model.score(stats), model.pi_))
+    assert fits[0][:2] == fits[1][:2] and np.array_equal(fits[0][2], fits[1][2])
 
 
 def test_recovers_tau_and_pi_on_the_states_the_mentor_visits():
