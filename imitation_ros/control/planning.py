@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import SuperLU, splu, spsolve
 
 from imitation_ros.domain.mdp import FlagWorldMDP, transition_operator
 
@@ -93,14 +93,137 @@ def deterministic_policy(actions: np.ndarray, n_actions: int) -> np.ndarray:
     return policy
 
 
-def evaluate_policy(mdp: FlagWorldMDP, policy: np.ndarray) -> np.ndarray:
-    """Exact V^pi for a stochastic policy pi[s, a]: solves (I - gamma P_pi) V = r_pi by sparse LU
-    (SuperLU, through scipy's ``spsolve``), to machine precision."""
+def _checked_policy(mdp, policy) -> np.ndarray:
     policy = np.asarray(policy, dtype=float)
     if policy.shape != (mdp.n_states, mdp.n_actions):
         raise ValueError(f"policy must be [{mdp.n_states}, {mdp.n_actions}], got {policy.shape}")
     if np.any(policy < -1e-12) or not np.allclose(policy.sum(axis=1), 1.0, atol=1e-9):
         raise ValueError("policy rows must be probability distributions")
+    return policy
+
+
+#: SuperLU's column ordering for one block: a block is a grid of cells, structurally nearly
+#: symmetric, where minimum degree on A^T + A fills in less than the default COLAMD (41,554
+#: against 64,087 non-zeros in L + U on a block of 1953 cells).
+BLOCK_ORDERING = "MMD_AT_PLUS_A"
+
+
+class _BrokenBlocks(Exception):
+    """A transition leads to a block not solved yet (not into the restart state)."""
+
+
+@dataclass(frozen=True)
+class _BlockSystem:
+    """One block's part of the system, for the policy rows it was built from."""
+
+    policy: np.ndarray              # [n, A]: the block's policy rows
+    lu: SuperLU                     # of I - gamma P_pi within the block (restart column left out)
+    coupling: sparse.csr_matrix     # [n, S]: gamma P_pi into the blocks solved before it
+    rhs: np.ndarray                 # [n, 2]: r_pi and gamma P_pi(restart | s)
+
+
+class PolicyEvaluator:
+    """Exact V^pi of one policy after another on one MDP, solved by blocks of states.
+
+    On a :class:`~imitation_ros.domain.mdp.FlagWorldMDP` (or with ``blocks`` given as (block
+    [S], restart)) every transition leads to a block at least as high, but those into the
+    restart state. With the restart's value x as an unknown, V = a + x b where
+    (I - gamma P') a = r_pi and (I - gamma P') b = gamma P_pi[:, restart], P' being P_pi without
+    the restart's column; that system is block triangular, so the blocks are solved from the
+    highest down, each by a sparse LU of its own states only, and x = a[r] / (1 - b[r]). The LU
+    of the whole system fills in faster than S grows (the blocks of one map are coupled into
+    one); the LUs of the blocks do not fill in between blocks.
+
+    A block whose policy rows are bit for bit those it was last solved for keeps its LU and
+    coupling. From fit to fit, pi-hat changes only in the states the mentor was seen in (the
+    others stay at the prior, uniform, and so do the observer's and the greedy policy there), so
+    an evaluation after the first factorizes only the blocks of those states and solves the
+    others with their stored LUs: memory for the LUs of every block (about 12 bytes a non-zero
+    of L + U, some 20 non-zeros a state on the maps of 2000 cells) buys the time.
+
+    Every solve is direct (SuperLU), to machine precision like one
+    ``spsolve`` of the whole system; 1 - b[r] >= 1 - gamma, so forming V loses at most a factor
+    1 / (1 - gamma) of it. Without block structure (a model of the same layout) or when a
+    policy's transitions break it, the whole system is solved at once by ``spsolve``.
+    """
+
+    def __init__(self, mdp: FlagWorldMDP, blocks: tuple[np.ndarray, int] | None = None):
+        self.mdp = mdp
+        if blocks is None and isinstance(mdp, FlagWorldMDP):
+            blocks = mdp.flag_blocks()
+        self._labels = self._states = None
+        if blocks is not None:
+            block, self.restart = np.asarray(blocks[0], dtype=np.int64), int(blocks[1])
+            if block.shape != (mdp.n_states,):
+                raise ValueError(f"blocks must label {mdp.n_states} states")
+            order = np.argsort(-block, kind="stable")      # the highest block first
+            cuts = np.flatnonzero(np.diff(block[order])) + 1
+            self._block = block
+            self._states = np.split(order, cuts)
+            self._labels = block[order][np.concatenate([[0], cuts])]
+            self._local = np.empty(mdp.n_states, dtype=np.int64)
+            for states in self._states:
+                self._local[states] = np.arange(len(states))
+            self._systems: list[_BlockSystem | None] = [None] * len(self._states)
+
+    def evaluate(self, policy: np.ndarray) -> np.ndarray:
+        """V^pi [S] of a stochastic policy pi[s, a]."""
+        policy = _checked_policy(self.mdp, policy)
+        if self._states is not None:
+            try:
+                return self._by_blocks(policy)
+            except _BrokenBlocks:
+                pass
+        return _solve_whole(self.mdp, policy)
+
+    def _by_blocks(self, policy: np.ndarray) -> np.ndarray:
+        both = np.zeros((self.mdp.n_states, 2))       # the columns a and b
+        for i, (label, states) in enumerate(zip(self._labels, self._states)):
+            rows = policy[states]
+            system = self._systems[i]
+            if system is None or not np.array_equal(system.policy, rows):
+                system = self._systems[i] = self._block_system(label, states, rows)
+            both[states] = system.lu.solve(system.rhs + system.coupling @ both)
+        a, b = both[:, 0], both[:, 1]
+        return a + a[self.restart] / (1.0 - b[self.restart]) * b
+
+    def _block_system(self, label: int, states: np.ndarray, rows: np.ndarray) -> _BlockSystem:
+        mdp, n = self.mdp, len(states)
+        weights = (mdp.probs[states] * rows[:, :, None]).ravel()
+        targets = mdp.next_states[states].ravel()
+        sources = np.repeat(np.arange(n), weights.size // n)
+        keep = weights != 0
+        weights, targets, sources = weights[keep], targets[keep], sources[keep]
+        to_restart = targets == self.restart
+        target_block = self._block[targets]
+        inside = (target_block == label) & ~to_restart
+        before = (target_block > label) & ~to_restart
+        if not np.all(inside | before | to_restart):
+            raise _BrokenBlocks
+        within = sparse.csc_matrix((weights[inside], (sources[inside],
+                                                      self._local[targets[inside]])),
+                                   shape=(n, n))
+        # I - gamma P is diagonally dominant by rows: LU without pivoting is stable (growth
+        # factor at most 2), and keeping the diagonal keeps the fill-reducing ordering
+        lu = splu((sparse.identity(n, format="csc") - mdp.gamma * within).tocsc(),
+                  permc_spec=BLOCK_ORDERING, diag_pivot_thresh=0.0)
+        coupling = sparse.csr_matrix((mdp.gamma * weights[before],
+                                      (sources[before], targets[before])),
+                                     shape=(n, mdp.n_states))
+        rhs = np.stack([np.sum(rows * mdp.rewards[states], axis=1),
+                        mdp.gamma * np.bincount(sources[to_restart], weights[to_restart],
+                                                minlength=n)], axis=1)
+        return _BlockSystem(rows, lu, coupling, rhs)
+
+
+def _solve_whole(mdp, policy: np.ndarray) -> np.ndarray:
     reward = np.sum(policy * mdp.rewards, axis=1)
     system = sparse.identity(mdp.n_states, format="csc") - mdp.gamma * mdp.policy_matrix(policy)
     return np.asarray(spsolve(system.tocsc(), reward))
+
+
+def evaluate_policy(mdp: FlagWorldMDP, policy: np.ndarray) -> np.ndarray:
+    """Exact V^pi for a stochastic policy pi[s, a]: solves (I - gamma P_pi) V = r_pi, to machine
+    precision, by blocks on a FlagWorldMDP (:class:`PolicyEvaluator`: keep one to evaluate
+    policy after policy on one MDP), else by one sparse LU (SuperLU through ``spsolve``)."""
+    return PolicyEvaluator(mdp).evaluate(policy)

@@ -271,18 +271,21 @@ class FlagWorldMDP:
             np.add.at(dense, (s, a, self.next_states[:, :, k]), self.probs[:, :, k])
         return dense
 
-    def transition_outcomes(self, start: int = 0, stop: int | None = None):
-        """The distinct (s, a, s') of the states ``start`` to ``stop`` (default: all) with their
-        probabilities: four aligned arrays, sorted by (s, a, s'). O(states x A x K) time and
-        memory, so a caller can go through a large MDP in blocks of states."""
-        stop = self.n_states if stop is None else stop
-        n_rows = (stop - start) * N_ACTIONS
-        next_states, probs = _merge_outcomes(self.next_states[start:stop].reshape(n_rows, -1),
-                                             self.probs[start:stop].reshape(n_rows, -1))
+    def transition_outcomes(self, start: int = 0, stop: int | None = None,
+                            states: np.ndarray | None = None):
+        """The distinct (s, a, s') of the states ``start`` to ``stop`` (default: all), or of the
+        increasing ``states``, with their probabilities: four aligned arrays, sorted by
+        (s, a, s'). O(states x A x K) time and memory, so a caller can go through a large MDP in
+        blocks of states."""
+        if states is None:
+            states = np.arange(start, self.n_states if stop is None else stop)
+        n_rows = len(states) * N_ACTIONS
+        next_states, probs = _merge_outcomes(self.next_states[states].reshape(n_rows, -1),
+                                             self.probs[states].reshape(n_rows, -1))
         keep = probs > 0
         rows = np.broadcast_to(np.arange(n_rows)[:, None], next_states.shape)[keep]
         s, a = np.divmod(rows, N_ACTIONS)
-        return s + start, a, next_states[keep], probs[keep]
+        return states[s], a, next_states[keep], probs[keep]
 
     def policy_matrix(self, policy: np.ndarray) -> sparse.csr_matrix:
         """P_pi[s, s'] = sum_a pi(a|s) tau(s'|s,a) as a sparse matrix (reads only
@@ -297,6 +300,14 @@ class FlagWorldMDP:
         matrix = weights @ transition_operator(self.next_states, self.probs)
         matrix.sort_indices()
         return matrix
+
+    def flag_blocks(self) -> tuple[np.ndarray, int]:
+        """(block [S], restart): the block of a state is its flag mask, and ``restart`` is
+        :attr:`start_state`. Flags are only picked up, so every transition leads to a block at
+        least as high (a superset of the flags held) but the restart from the goal, which drops
+        them. Policy evaluation solves the blocks from the highest down
+        (:class:`~imitation_ros.control.planning.PolicyEvaluator`)."""
+        return np.arange(self.n_states) % self.n_masks, self.start_state
 
     def sample_next(self, state: int, action: int, u: float) -> int:
         """The next state for a uniform draw ``u`` in [0, 1) (the simulators' one source of

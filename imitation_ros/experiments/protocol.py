@@ -19,7 +19,7 @@ from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
-from imitation_ros.learning.evaluation import PhaseMetrics, phase_metrics
+from imitation_ros.learning.evaluation import PhaseMetrics, TruthCache, phase_metrics
 from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.seeding import component_rng
 
@@ -34,6 +34,8 @@ class ImitationRun:
         self.config, self.model_name, self.run = config, model, run
         self.mdp = mdp or config.mdp()
         self.mentor = mentor or Mentor.solve(self.mdp, config.value_tol)
+        #: kept across the phases' evaluations (the LUs of the blocks whose policy stays)
+        self.truth = TruthCache(self.mdp)
         mdp, seed = self.mdp, config.seed
         self.mentor_env = GridEnvironment(mdp, component_rng(seed, "mentor", run))
         observer_rng = component_rng(seed, "observer", run)
@@ -84,7 +86,7 @@ class ImitationRun:
     def metrics(self, reward: float = 0.0, mentor_reward: float = 0.0, fit_seconds: float = 0.0,
                 iterations: int = 0, converged: bool = True) -> PhaseMetrics:
         return phase_metrics(self.mdp, self.mentor, self.learner, self.observer, self.t, reward,
-                             mentor_reward, fit_seconds, iterations, converged)
+                             mentor_reward, fit_seconds, iterations, converged, truth=self.truth)
 
     def behaviour(self, explore: bool = True) -> np.ndarray:
         """[S, A]: what the observer acts around, pi-hat^m or (ParamImit+R) the plan;

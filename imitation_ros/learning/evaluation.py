@@ -18,8 +18,8 @@ from imitation_ros.control.exploration import (
     greedy_sets,
 )
 from imitation_ros.control.mentor import Mentor
-from imitation_ros.control.planning import evaluate_policy
-from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.control.planning import PolicyEvaluator
+from imitation_ros.domain.mdp import FlagWorldMDP, LocationFactoring
 from imitation_ros.learning.em import ImitationEM
 from imitation_ros.learning.learner import FitReport, Fitted, ImitationLearner
 
@@ -33,25 +33,54 @@ def policy_errors(pi_hat: np.ndarray, pi_true: np.ndarray) -> np.ndarray:
 ERROR_BLOCK_STATES = 1 << 14
 
 
-def dynamics_errors(model: ImitationEM, mdp: FlagWorldMDP) -> np.ndarray:
-    """Per-(s, a) L1 distance [S, A] between the fitted full-state tau and the true one.
+def dynamics_errors(model: ImitationEM, mdp: FlagWorldMDP,
+                    states: np.ndarray | None = None) -> np.ndarray:
+    """Per-(s, a) L1 distance [S, A] (or [len(states), A] for the increasing ``states``) between
+    the fitted full-state tau and the true one.
 
     Both rows sum to one, so sum_s' |est - true| = sum over the true support of |est - true|
     plus the estimated mass outside it; the estimate is only read on the true support, a block
     of states at a time (O(S x A x K) time, bounded memory).
     """
-    n_actions = mdp.n_actions
-    errors = np.empty((mdp.n_states, n_actions))
-    for start in range(0, mdp.n_states, ERROR_BLOCK_STATES):
-        stop = min(start + ERROR_BLOCK_STATES, mdp.n_states)
-        s, a, s_next, p = mdp.transition_outcomes(start, stop)
+    n_actions, every_state = mdp.n_actions, states is None
+    states = np.arange(mdp.n_states) if every_state else np.asarray(states)
+    errors = np.empty((len(states), n_actions))
+    for start in range(0, len(states), ERROR_BLOCK_STATES):
+        stop = min(start + ERROR_BLOCK_STATES, len(states))
+        s, a, s_next, p = mdp.transition_outcomes(states=states[start:stop])
         est = model.state_transition_probs(s, a, s_next)
-        rows = (s - start) * n_actions + a
+        local = s - start if every_state else np.searchsorted(states[start:stop], s)
+        rows = local * n_actions + a
         n_rows = (stop - start) * n_actions
         on_support = np.bincount(rows, weights=np.abs(est - p), minlength=n_rows)
         mass_on_support = np.bincount(rows, weights=est, minlength=n_rows)
         errors[start:stop] = (on_support + 1.0 - mass_on_support).reshape(-1, n_actions)
     return errors
+
+
+def same_at_every_flag_set(mdp: FlagWorldMDP, factoring: LocationFactoring) -> bool:
+    """Whether the true transitions of every state are those of its location with no flags held,
+    the flags following ``factoring``'s CPT: then a factored estimate, which shares tau across
+    flag sets, has the same errors at every flag set of a location (see :class:`TruthCache`).
+    O(S x A x K) time, a block of locations at a time."""
+    n_masks = mdp.n_masks
+    if factoring.n_masks != n_masks or factoring.n_locations != mdp.n_locations:
+        return False
+    step = max(ERROR_BLOCK_STATES // n_masks, 1)
+    for first in range(0, mdp.n_locations, step):
+        states = slice(first * n_masks, min(first + step, mdp.n_locations) * n_masks)
+        shape = (-1, n_masks) + mdp.next_states.shape[1:]
+        next_states = mdp.next_states[states].reshape(shape)
+        probs = mdp.probs[states].reshape(shape)
+        next_locations = next_states // n_masks
+        source = np.arange(states.start, states.stop).reshape(-1, n_masks, 1, 1)
+        if not (np.array_equal(probs, np.broadcast_to(probs[:, :1], probs.shape)) and
+                np.array_equal(next_locations,
+                               np.broadcast_to(next_locations[:, :1], next_locations.shape)) and
+                np.all((probs == 0) |
+                       (factoring.successor(source, next_locations) == next_states))):
+            return False
+    return True
 
 
 def mean_over(errors: np.ndarray, mask: np.ndarray | None = None) -> float:
@@ -80,29 +109,66 @@ class PhaseMetrics:
 
 
 
+class TruthCache:
+    """The true MDP, with what evaluating one estimate after another against it can keep: a
+    :class:`~imitation_ros.control.planning.PolicyEvaluator` (the LUs of the blocks whose policy
+    did not change) and, per factoring, whether the truth is the same at every flag set
+    (:func:`same_at_every_flag_set`). If it is, a factored estimate's tau errors are computed at
+    the states with no flags, one per location, and repeated over the flag sets: the same
+    numbers, bit for bit, as computing them at every state (the same outcomes, in the same
+    order, with the same estimates), in O(locations) instead of O(S)."""
+
+    def __init__(self, mdp: FlagWorldMDP):
+        self.mdp = mdp
+        self.policies = PolicyEvaluator(mdp)
+        #: (factoring, same_at_every_flag_set) of the factorings met so far
+        self._checked: list[tuple[LocationFactoring, bool]] = []
+
+    def value_start(self, policy: np.ndarray) -> float:
+        """V^pi(start state)."""
+        return float(self.policies.evaluate(policy)[self.mdp.start_state])
+
+    def dynamics_errors(self, model: ImitationEM) -> np.ndarray:
+        """:func:`dynamics_errors` of ``model`` against the MDP."""
+        factoring, mdp = model.factoring, self.mdp
+        if factoring is None or not self._shares_flag_sets(factoring):
+            return dynamics_errors(model, mdp)
+        per_location = dynamics_errors(model, mdp, np.arange(mdp.n_locations) * mdp.n_masks)
+        return np.repeat(per_location, mdp.n_masks, axis=0)
+
+    def _shares_flag_sets(self, factoring: LocationFactoring) -> bool:
+        for known, answer in self._checked:
+            if known == factoring:
+                return answer
+        answer = same_at_every_flag_set(self.mdp, factoring)
+        self._checked.append((factoring, answer))
+        return answer
+
+
 def phase_metrics(mdp: FlagWorldMDP, mentor: Mentor, learner: ImitationLearner | Fitted,
                   observer: ObserverPolicy, T: int, reward: float = 0.0,
                   mentor_reward: float = 0.0, fit_seconds: float = 0.0, iterations: int = 0,
-                  converged: bool = True) -> PhaseMetrics:
+                  converged: bool = True, truth: TruthCache | None = None) -> PhaseMetrics:
     """The metrics of a learner's current estimate (or of a :class:`Fitted` job's) against the
-    truth, with ``observer`` acting around it (the ROS em_learner evaluates with this too)."""
+    truth, with ``observer`` acting around it (the ROS em_learner evaluates with this too).
+    ``truth``: a :class:`TruthCache` of ``mdp`` kept from one evaluation to the next."""
+    truth = TruthCache(mdp) if truth is None else truth
     model = learner.model
     visited = np.zeros(mdp.n_states, dtype=bool)
     visited[learner.stats.mentor_visited_states()] = True
     pi_err = policy_errors(model.pi_, mentor.policy)
-    tau_err = dynamics_errors(model, mdp)
+    tau_err = truth.dynamics_errors(model)
     pairs = np.zeros((mdp.n_states, mdp.n_actions), dtype=bool)
     pairs[visited, mentor.actions[visited]] = True
     obs_s, obs_a, _, _ = learner.stats.observer_arrays()
     pairs[obs_s, obs_a] = True
-    start = mdp.start_state
     greedy = epsilon_greedy_policy(greedy_sets(model.pi_), 0.0)
     return PhaseMetrics(
         T=T, pi_error=mean_over(pi_err), pi_error_visited=mean_over(pi_err, visited),
         tau_error=mean_over(tau_err), tau_error_visited=mean_over(tau_err, pairs),
         reward=reward, mentor_reward=mentor_reward, log_likelihood=model.log_likelihood_,
-        value_start=float(evaluate_policy(mdp, observer.policy_matrix())[start]),
-        value_start_greedy=float(evaluate_policy(mdp, greedy)[start]),
+        value_start=truth.value_start(observer.policy_matrix()),
+        value_start_greedy=truth.value_start(greedy),
         epsilon=observer.epsilon, fit_seconds=fit_seconds, em_iterations=iterations,
         converged=converged)
 
@@ -118,6 +184,7 @@ class Evaluation:
     def __init__(self, mdp: FlagWorldMDP, mentor: Mentor, schedule: EpsilonSchedule):
         self.mdp, self.mentor, self.schedule = mdp, mentor, schedule
         self.value_start_mentor = float(mentor.values[mdp.start_state])
+        self.truth = TruthCache(mdp)
 
     def metrics(self, learner: ImitationLearner | Fitted, T: int, observer_steps: int,
                 reward: float, mentor_reward: float, report: FitReport | None,
@@ -129,8 +196,8 @@ class Evaluation:
                                   steps_taken=observer_steps)
             return phase_metrics(self.mdp, self.mentor, learner, observer, T, reward,
                                  mentor_reward, report.seconds, report.iterations,
-                                 report.converged)
-        return phase_metrics(self.mdp, self.mentor, learner, observer, T)
+                                 report.converged, truth=self.truth)
+        return phase_metrics(self.mdp, self.mentor, learner, observer, T, truth=self.truth)
 
 
 def metrics_from_values(values: dict) -> PhaseMetrics:

@@ -2,17 +2,25 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
 
 from imitation_ros.baselines.model import TabularModel
 from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
 from imitation_ros.control.planning import (
+    PolicyEvaluator,
     deterministic_policy,
     evaluate_policy,
     q_values,
     value_iteration,
 )
-from imitation_ros.domain.gridmap import flagworld
+from imitation_ros.domain.gridmap import flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP, transition_operator
+from support.strategies import map_texts
+
+PROPERTY = settings(max_examples=25, deadline=None)
 
 
 @pytest.fixture(scope="module")
@@ -99,3 +107,71 @@ def test_value_iteration_plans_on_any_model_of_the_layout(mdp):
     expected_values, _, expected_policy = value_iteration(mdp)
     np.testing.assert_array_equal(policy, expected_policy)
     np.testing.assert_allclose(values, expected_values, rtol=0, atol=1e-12)
+
+
+def _dense_values(mdp, policy):
+    """V^pi by a dense solve of (I - gamma P_pi) V = r_pi (small maps)."""
+    p_pi = np.einsum("sa,sat->st", policy, mdp.transition_matrix())
+    return np.linalg.solve(np.eye(mdp.n_states) - mdp.gamma * p_pi,
+                           (policy * mdp.rewards).sum(axis=1))
+
+
+def _spsolve_values(mdp, policy):
+    """V^pi by one spsolve of the whole system."""
+    system = sparse.identity(mdp.n_states, format="csc") - mdp.gamma * mdp.policy_matrix(policy)
+    return spsolve(system.tocsc(), (policy * mdp.rewards).sum(axis=1))
+
+
+def _near_uniform(rng, mdp, n_changed):
+    policy = np.full((mdp.n_states, mdp.n_actions), 1 / mdp.n_actions)
+    changed = rng.choice(mdp.n_states, size=n_changed, replace=False)
+    policy[changed] = rng.dirichlet(np.full(mdp.n_actions, 0.3), size=n_changed)
+    return policy
+
+
+@PROPERTY
+@given(map_texts(max_side=5, max_flags=3), st.integers(0, 2**32 - 1))
+def test_block_evaluation_is_the_exact_solution(text, seed):
+    """By blocks of flag sets, reusing the LUs of unchanged blocks from policy to policy, the
+    values are those of a dense solve and of spsolve on the whole system, to rounding."""
+    mdp = FlagWorldMDP(parse_map(text))
+    rng = np.random.default_rng(seed)
+    evaluator = PolicyEvaluator(mdp)
+    policies = [_near_uniform(rng, mdp, rng.integers(0, mdp.n_states + 1)) for _ in range(3)]
+    policies.append(policies[0])      # a policy again: every block from its stored LU
+    for policy in policies:
+        values = evaluator.evaluate(policy)
+        scale = 1 + np.max(np.abs(values))
+        np.testing.assert_allclose(values, _dense_values(mdp, policy), rtol=0, atol=1e-11 * scale)
+        np.testing.assert_allclose(values, _spsolve_values(mdp, policy), rtol=0,
+                                   atol=1e-11 * scale)
+        np.testing.assert_array_equal(values, PolicyEvaluator(mdp).evaluate(policy))
+
+
+def test_blocks_are_reused_only_for_the_same_policy_rows(mdp):
+    evaluator = PolicyEvaluator(mdp)
+    policy = np.full((mdp.n_states, mdp.n_actions), 0.25)
+    evaluator.evaluate(policy)
+    kept = list(evaluator._systems)
+    changed = policy.copy()
+    changed[mdp.encode(3, 0b101)] = [0.7, 0.1, 0.1, 0.1]    # a state of the block 0b101
+    values = evaluator.evaluate(changed)
+    rebuilt = [new is not old for new, old in zip(evaluator._systems, kept)]
+    assert sum(rebuilt) == 1 and rebuilt[list(evaluator._labels).index(0b101)]
+    np.testing.assert_allclose(values, _dense_values(mdp, changed), rtol=0, atol=1e-11)
+
+
+def test_blocks_that_transitions_do_not_respect_fall_back_to_one_solve(mdp):
+    # labels against the flags (each state's block the complement of its mask): transitions
+    # lead to lower blocks, and the evaluator solves the whole system instead
+    policy = np.random.default_rng(2).dirichlet(np.ones(mdp.n_actions), size=mdp.n_states)
+    wrong = (mdp.n_masks - 1 - np.arange(mdp.n_states) % mdp.n_masks, mdp.start_state)
+    values = PolicyEvaluator(mdp, blocks=wrong).evaluate(policy)
+    np.testing.assert_array_equal(values, _spsolve_values(mdp, policy))
+    np.testing.assert_allclose(values, _dense_values(mdp, policy), rtol=0, atol=1e-11)
+
+
+def test_a_model_of_the_layout_is_evaluated_by_one_solve(mdp):
+    model = TabularModel(mdp.next_states, mdp.probs, mdp.rewards, mdp.gamma)
+    policy = np.random.default_rng(3).dirichlet(np.ones(mdp.n_actions), size=mdp.n_states)
+    np.testing.assert_array_equal(evaluate_policy(model, policy), _spsolve_values(model, policy))

@@ -11,8 +11,13 @@ from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import parse_map
-from imitation_ros.domain.mdp import FlagWorldMDP
-from imitation_ros.learning.evaluation import dynamics_errors, phase_metrics
+from imitation_ros.domain.mdp import FlagWorldMDP, LocationFactoring
+from imitation_ros.learning.evaluation import (
+    TruthCache,
+    dynamics_errors,
+    phase_metrics,
+    same_at_every_flag_set,
+)
 from imitation_ros.learning.learner import ImitationLearner
 
 #: The heavy test's map: 1953 open cells and 9 flags, 999,936 states.
@@ -84,6 +89,43 @@ def test_a_fit_leaves_the_rows_without_evidence_at_the_prior():
     rows = np.zeros(tau.default.size, bool)
     rows[np.unique(tau.keys // tau.n_outcomes)] = True
     assert (tau.default.ravel()[~rows] == 1.0 / tau.n_outcomes).all()
+
+
+@pytest.mark.parametrize("cells, flags", [(40, 2), (125, 3)])
+def test_factored_tau_errors_at_one_flag_set_are_those_at_every_state(cells, flags):
+    mdp = FlagWorldMDP(parse_map(random_map(cells, flags, seed=cells)))
+    mentor = Mentor.solve(mdp)
+    learner = ImitationLearner(mdp.n_states, mdp.n_actions, mdp.factoring(),
+                               rng=np.random.default_rng(0))
+    _stream(mdp, mentor, learner, 400)
+    learner.fit()
+    truth = TruthCache(mdp)
+    assert same_at_every_flag_set(mdp, mdp.factoring())
+    np.testing.assert_array_equal(truth.dynamics_errors(learner.model),
+                                  dynamics_errors(learner.model, mdp))
+    # a CPT that is not the MDP's (a flag where the map has none): every state computed
+    picked = mdp.factoring().picked.copy()
+    picked[mdp.start_location] = 1
+    wrong = LocationFactoring(mdp.n_masks, picked, mdp.goal_location)
+    assert not same_at_every_flag_set(mdp, wrong)
+    other = ImitationLearner(mdp.n_states, mdp.n_actions, wrong, rng=np.random.default_rng(0))
+    np.testing.assert_array_equal(truth.dynamics_errors(other.model),
+                                  dynamics_errors(other.model, mdp))
+
+
+def test_phase_metrics_with_a_kept_truth_are_those_of_a_fresh_one():
+    mdp = FlagWorldMDP(parse_map(random_map(125, 3)))
+    mentor = Mentor.solve(mdp)
+    learner = ImitationLearner(mdp.n_states, mdp.n_actions, mdp.factoring(),
+                               rng=np.random.default_rng(0))
+    observer = ObserverPolicy(mdp.n_states, mdp.n_actions, EpsilonSchedule(), rng=None)
+    truth = TruthCache(mdp)
+    for steps in (100, 200, 300):
+        _stream(mdp, mentor, learner, steps, seed=steps)
+        learner.fit()
+        observer.set_estimate(learner.pi_hat, steps)
+        kept = phase_metrics(mdp, mentor, learner, observer, steps, truth=truth)
+        assert kept == phase_metrics(mdp, mentor, learner, observer, steps)
 
 
 def _rss_peak_bytes() -> int:
