@@ -134,74 +134,103 @@ class PolicyEvaluator:
     of the whole system fills in faster than S grows (the blocks of one map are coupled into
     one); the LUs of the blocks do not fill in between blocks.
 
-    A block whose policy rows are bit for bit those it was last solved for keeps its LU and
-    coupling. From fit to fit, pi-hat changes only in the states the mentor was seen in (the
+    A block whose policy rows are bit for bit those of a policy of the last call keeps its LU
+    and coupling. From fit to fit, pi-hat changes only in the states the mentor was seen in (the
     others stay at the prior, uniform, and so do the observer's and the greedy policy there), so
     an evaluation after the first factorizes only the blocks of those states and solves the
     others with their stored LUs: memory for the LUs of every block (about 12 bytes a non-zero
-    of L + U, some 20 non-zeros a state on the maps of 2000 cells) buys the time.
+    of L + U, some 20 non-zeros a state on the maps of 2000 cells) buys the time. Policies
+    evaluated together (:meth:`evaluate_many`) share the solve of every block where their rows
+    agree. The values depend only on the policies of the call, not on what was kept.
 
-    Every solve is direct (SuperLU), to machine precision like one
-    ``spsolve`` of the whole system; 1 - b[r] >= 1 - gamma, so forming V loses at most a factor
-    1 / (1 - gamma) of it. Without block structure (a model of the same layout) or when a
-    policy's transitions break it, the whole system is solved at once by ``spsolve``.
+    Every solve is direct (SuperLU), to machine precision like one ``spsolve`` of the whole
+    system; 1 - b[r] >= 1 - gamma, so forming V loses at most a factor 1 / (1 - gamma) of it.
+    Without block structure (a model of the same layout) or when a policy's transitions break
+    it, the whole system is solved at once by ``spsolve``.
     """
 
     def __init__(self, mdp: FlagWorldMDP, blocks: tuple[np.ndarray, int] | None = None):
         self.mdp = mdp
         if blocks is None and isinstance(mdp, FlagWorldMDP):
             blocks = mdp.flag_blocks()
-        self._labels = self._states = None
+        self._order = None
         if blocks is not None:
-            block, self.restart = np.asarray(blocks[0], dtype=np.int64), int(blocks[1])
+            block, restart = np.asarray(blocks[0], dtype=np.int64), int(blocks[1])
             if block.shape != (mdp.n_states,):
                 raise ValueError(f"blocks must label {mdp.n_states} states")
-            order = np.argsort(-block, kind="stable")      # the highest block first
-            cuts = np.flatnonzero(np.diff(block[order])) + 1
-            self._block = block
-            self._states = np.split(order, cuts)
-            self._labels = block[order][np.concatenate([[0], cuts])]
-            self._local = np.empty(mdp.n_states, dtype=np.int64)
-            for states in self._states:
-                self._local[states] = np.arange(len(states))
-            self._systems: list[_BlockSystem | None] = [None] * len(self._states)
+            # the states block after block, the highest block first: a block's rows and values
+            # are one slice, and every column it couples into lies before it
+            self._order = np.argsort(-block, kind="stable")
+            self._position = np.empty(mdp.n_states, dtype=np.int64)
+            self._position[self._order] = np.arange(mdp.n_states)
+            self._block = block[self._order]
+            cuts = np.flatnonzero(np.diff(self._block)) + 1
+            self._bounds = list(zip(np.concatenate([[0], cuts]).tolist(),
+                                    np.concatenate([cuts, [mdp.n_states]]).tolist()))
+            self._restart = int(self._position[restart])
+            #: per block, the systems of the last call's policies
+            self._systems: list[list[_BlockSystem]] = [[] for _ in self._bounds]
 
     def evaluate(self, policy: np.ndarray) -> np.ndarray:
         """V^pi [S] of a stochastic policy pi[s, a]."""
-        policy = _checked_policy(self.mdp, policy)
-        if self._states is not None:
+        return self.evaluate_many([policy])[0]
+
+    def evaluate_many(self, policies: list[np.ndarray]) -> list[np.ndarray]:
+        """V^pi [S] of each stochastic policy pi[s, a] of ``policies``."""
+        policies = [_checked_policy(self.mdp, policy) for policy in policies]
+        if self._order is not None:
             try:
-                return self._by_blocks(policy)
+                return self._by_blocks(policies)
             except _BrokenBlocks:
                 pass
-        return _solve_whole(self.mdp, policy)
+        return [_solve_whole(self.mdp, policy) for policy in policies]
 
-    def _by_blocks(self, policy: np.ndarray) -> np.ndarray:
-        both = np.zeros((self.mdp.n_states, 2))       # the columns a and b
-        for i, (label, states) in enumerate(zip(self._labels, self._states)):
-            rows = policy[states]
-            system = self._systems[i]
-            if system is None or not np.array_equal(system.policy, rows):
-                system = self._systems[i] = self._block_system(label, states, rows)
-            both[states] = system.lu.solve(system.rhs + system.coupling @ both)
-        a, b = both[:, 0], both[:, 1]
-        return a + a[self.restart] / (1.0 - b[self.restart]) * b
+    def _by_blocks(self, policies: list[np.ndarray]) -> list[np.ndarray]:
+        ordered = [policy[self._order] for policy in policies]
+        both = np.zeros((self.mdp.n_states, 2 * len(policies)))   # a and b of each policy
+        for i, (lo, hi) in enumerate(self._bounds):
+            kept, self._systems[i] = self._systems[i], []
+            for system, members in self._group(kept, [policy[lo:hi] for policy in ordered],
+                                               lo, hi):
+                self._systems[i].append(system)
+                columns = np.concatenate([[2 * m, 2 * m + 1] for m in members])
+                # (the product of every column: a column selection of ``both`` would copy S rows)
+                rhs = np.tile(system.rhs, len(members)) + (system.coupling @ both)[:, columns]
+                both[lo:hi, columns] = system.lu.solve(rhs)
+        values = []
+        for m in range(len(policies)):
+            a, b = both[:, 2 * m], both[:, 2 * m + 1]
+            ordered_values = a + a[self._restart] / (1.0 - b[self._restart]) * b
+            values.append(ordered_values[self._position])
+        return values
 
-    def _block_system(self, label: int, states: np.ndarray, rows: np.ndarray) -> _BlockSystem:
-        mdp, n = self.mdp, len(states)
+    def _group(self, kept: list[_BlockSystem], rows: list[np.ndarray], lo: int, hi: int):
+        """[(system, the policies whose rows it is)] of one block, from ``kept`` or built."""
+        groups: list[tuple[_BlockSystem, list[int]]] = []
+        for m, policy_rows in enumerate(rows):
+            for system, members in groups:
+                if np.array_equal(system.policy, policy_rows):
+                    members.append(m)
+                    break
+            else:
+                system = next((known for known in kept
+                               if np.array_equal(known.policy, policy_rows)), None)
+                groups.append((system or self._block_system(lo, hi, policy_rows), [m]))
+        return groups
+
+    def _block_system(self, lo: int, hi: int, rows: np.ndarray) -> _BlockSystem:
+        mdp, n, states = self.mdp, hi - lo, self._order[lo:hi]
         weights = (mdp.probs[states] * rows[:, :, None]).ravel()
-        targets = mdp.next_states[states].ravel()
+        targets = self._position[mdp.next_states[states].ravel()]
         sources = np.repeat(np.arange(n), weights.size // n)
         keep = weights != 0
         weights, targets, sources = weights[keep], targets[keep], sources[keep]
-        to_restart = targets == self.restart
-        target_block = self._block[targets]
-        inside = (target_block == label) & ~to_restart
-        before = (target_block > label) & ~to_restart
+        to_restart = targets == self._restart
+        inside = (targets >= lo) & (targets < hi) & ~to_restart
+        before = (targets < lo) & ~to_restart
         if not np.all(inside | before | to_restart):
             raise _BrokenBlocks
-        within = sparse.csc_matrix((weights[inside], (sources[inside],
-                                                      self._local[targets[inside]])),
+        within = sparse.csc_matrix((weights[inside], (sources[inside], targets[inside] - lo)),
                                    shape=(n, n))
         # I - gamma P is diagonally dominant by rows: LU without pivoting is stable (growth
         # factor at most 2), and keeping the diagonal keeps the fill-reducing ordering

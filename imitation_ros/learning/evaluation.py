@@ -124,9 +124,10 @@ class TruthCache:
         #: (factoring, same_at_every_flag_set) of the factorings met so far
         self._checked: list[tuple[LocationFactoring, bool]] = []
 
-    def value_start(self, policy: np.ndarray) -> float:
-        """V^pi(start state)."""
-        return float(self.policies.evaluate(policy)[self.mdp.start_state])
+    def values_start(self, *policies: np.ndarray) -> list[float]:
+        """V^pi(start state) of each policy (evaluated together)."""
+        start = self.mdp.start_state
+        return [float(values[start]) for values in self.policies.evaluate_many(list(policies))]
 
     def dynamics_errors(self, model: ImitationEM) -> np.ndarray:
         """:func:`dynamics_errors` of ``model`` against the MDP."""
@@ -163,12 +164,12 @@ def phase_metrics(mdp: FlagWorldMDP, mentor: Mentor, learner: ImitationLearner |
     obs_s, obs_a, _, _ = learner.stats.observer_arrays()
     pairs[obs_s, obs_a] = True
     greedy = epsilon_greedy_policy(greedy_sets(model.pi_), 0.0)
+    value_start, value_start_greedy = truth.values_start(observer.policy_matrix(), greedy)
     return PhaseMetrics(
         T=T, pi_error=mean_over(pi_err), pi_error_visited=mean_over(pi_err, visited),
         tau_error=mean_over(tau_err), tau_error_visited=mean_over(tau_err, pairs),
         reward=reward, mentor_reward=mentor_reward, log_likelihood=model.log_likelihood_,
-        value_start=truth.value_start(observer.policy_matrix()),
-        value_start_greedy=truth.value_start(greedy),
+        value_start=value_start, value_start_greedy=value_start_greedy,
         epsilon=observer.epsilon, fit_seconds=fit_seconds, em_iterations=iterations,
         converged=converged)
 

@@ -139,26 +139,33 @@ def test_block_evaluation_is_the_exact_solution(text, seed):
     evaluator = PolicyEvaluator(mdp)
     policies = [_near_uniform(rng, mdp, rng.integers(0, mdp.n_states + 1)) for _ in range(3)]
     policies.append(policies[0])      # a policy again: every block from its stored LU
-    for policy in policies:
-        values = evaluator.evaluate(policy)
-        scale = 1 + np.max(np.abs(values))
-        np.testing.assert_allclose(values, _dense_values(mdp, policy), rtol=0, atol=1e-11 * scale)
-        np.testing.assert_allclose(values, _spsolve_values(mdp, policy), rtol=0,
-                                   atol=1e-11 * scale)
-        np.testing.assert_array_equal(values, PolicyEvaluator(mdp).evaluate(policy))
+    for pair in zip(policies, policies[1:]):
+        together = evaluator.evaluate_many(list(pair))
+        fresh = PolicyEvaluator(mdp).evaluate_many(list(pair))
+        for policy, values, again in zip(pair, together, fresh):
+            scale = 1 + np.max(np.abs(values))
+            np.testing.assert_allclose(values, _dense_values(mdp, policy), rtol=0,
+                                       atol=1e-11 * scale)
+            np.testing.assert_allclose(values, _spsolve_values(mdp, policy), rtol=0,
+                                       atol=1e-11 * scale)
+            np.testing.assert_array_equal(values, again)
 
 
 def test_blocks_are_reused_only_for_the_same_policy_rows(mdp):
     evaluator = PolicyEvaluator(mdp)
     policy = np.full((mdp.n_states, mdp.n_actions), 0.25)
     evaluator.evaluate(policy)
-    kept = list(evaluator._systems)
+    kept = [systems[0] for systems in evaluator._systems]
     changed = policy.copy()
     changed[mdp.encode(3, 0b101)] = [0.7, 0.1, 0.1, 0.1]    # a state of the block 0b101
-    values = evaluator.evaluate(changed)
-    rebuilt = [new is not old for new, old in zip(evaluator._systems, kept)]
-    assert sum(rebuilt) == 1 and rebuilt[list(evaluator._labels).index(0b101)]
-    np.testing.assert_allclose(values, _dense_values(mdp, changed), rtol=0, atol=1e-11)
+    together = evaluator.evaluate_many([policy, changed])
+    systems = [[system for system in systems if all(system is not old for old in kept)]
+               for systems in evaluator._systems]
+    # only the block 0b101 (third from the top of eight) has a new system, for ``changed``
+    assert [len(new) for new in systems] == [0, 0, 1, 0, 0, 0, 0, 0]
+    np.testing.assert_allclose(together[1], _dense_values(mdp, changed), rtol=0, atol=1e-11)
+    for values, fresh in zip(together, PolicyEvaluator(mdp).evaluate_many([policy, changed])):
+        np.testing.assert_array_equal(values, fresh)
 
 
 def test_blocks_that_transitions_do_not_respect_fall_back_to_one_solve(mdp):
