@@ -14,16 +14,23 @@ stage began (what the stage itself needed at most). The stages:
 - ``fit_factored`` / ``fit_unfactored``: one EM fit on them;
 - ``observer``: ``ObserverPolicy.set_estimate`` around the fitted estimate;
 - ``evaluation``: one ``phase_metrics`` of the factored learner (pi and tau errors, V(start) of
-  the observer's and the greedy policy by exact sparse solves);
+  the observer's and the greedy policy by exact solves) with a fresh ``TruthCache``: every
+  block of the policy evaluation factorized (the first evaluation of a run);
+- ``evaluation_kept``: the next one with the same cache, the observer's epsilon moved on (as
+  after the next phase): the blocks whose policy rows stayed keep their LUs (every evaluation
+  of a run but the first);
 - ``protocol`` (largest size only): one ``ImitationRun`` of the factored model, T = 5000 in 25
   phases of 200 steps, a fit and an evaluation after each (the mentor given).
 
 Policy evaluation is compared on the system (I - gamma P_pi) V = r_pi of the observer's policy
-around a random estimate: ``spsolve`` (what :func:`evaluate_policy` does), iterative evaluation
-(V <- r_pi + gamma P_pi V, stopped as value iteration stops) and, where the matrix fits (S <=
-DENSE_MAX), a dense solve. ``linear_ratio`` of a stage is its growth in CPU time from 10^4 to
-10^6 states divided by the growth of S: 1 is linear, the target is at most 2. Times are compared
-in CPU seconds: on a machine shared with other jobs the wall time of a stage depends on them.
+around the fitted estimate: ``spsolve`` of the whole system (what evaluation did before), the
+``PolicyEvaluator`` by blocks of flag sets (``blocks``: every block factorized; ``blocks_kept``:
+another policy differing from it in the rows of the mentor's states, its other blocks' LUs
+kept), iterative evaluation (V <- r_pi + gamma P_pi V, stopped as value iteration stops) and,
+where the matrix fits (S <= DENSE_MAX), a dense solve. ``linear_ratio`` of a stage is its growth
+in CPU time from 10^4 to 10^6 states divided by the growth of S: 1 is linear, the target is at
+most 2. Times are compared in CPU seconds: on a machine shared with other jobs the wall time of
+a stage depends on them.
 
 The full run writes the log-log plot ``docs/scale/scale.png``; ``--quick`` stops at 10^4
 states with T = 1000 and writes no plot.
@@ -42,11 +49,12 @@ from scipy.sparse.linalg import spsolve
 from imitation_ros.config import ProtocolConfig
 from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
 from imitation_ros.control.mentor import Mentor
+from imitation_ros.control.planning import PolicyEvaluator
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import ACTION_OFFSETS, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.learning.evaluation import phase_metrics
+from imitation_ros.learning.evaluation import TruthCache, phase_metrics
 from imitation_ros.learning.learner import ImitationLearner
 
 #: (open cells, flags) of the maps: cells x 2^flags states.
@@ -58,7 +66,8 @@ DENSE_MAX = 10_000
 SEED = 0
 PLOT = Path(__file__).resolve().parent.parent / "docs" / "scale" / "scale.png"
 STAGES = ("build", "mentor", "stream", "fit_factored", "fit_unfactored", "observer",
-          "evaluation", "protocol")
+          "evaluation", "evaluation_kept", "protocol")
+SOLVERS = ("spsolve", "blocks", "blocks_kept", "iterative", "dense")
 
 
 def random_map(n_cells: int, n_flags: int, seed: int = 0) -> str:
@@ -146,14 +155,24 @@ def _stream(mdp: FlagWorldMDP, mentor: Mentor, steps: int) -> dict[str, Imitatio
     return learners
 
 
-def compare_solvers(mdp: FlagWorldMDP, policy: np.ndarray, tol: float) -> dict:
-    """Seconds of spsolve, iterative and (S <= DENSE_MAX) dense evaluation of ``policy``, their
-    iterations and largest differences from spsolve."""
+def compare_solvers(mdp: FlagWorldMDP, policy: np.ndarray, changed: np.ndarray,
+                    tol: float) -> dict:
+    """Seconds of spsolve, block, iterative and (S <= DENSE_MAX) dense evaluation of ``policy``,
+    their iterations and largest differences from spsolve; ``blocks_kept``: the evaluation of
+    ``changed`` by the same evaluator, after ``policy``."""
     reward = np.sum(policy * mdp.rewards, axis=1)
     p_pi = mdp.policy_matrix(policy)
     system = (sparse.identity(mdp.n_states, format="csc") - mdp.gamma * p_pi).tocsc()
     exact, row = measure(lambda: np.asarray(spsolve(system, reward)))
     out = {"spsolve": row}
+    evaluator = PolicyEvaluator(mdp)
+    values, row = measure(lambda: evaluator.evaluate(policy))
+    out["blocks"] = {**row, "max_diff": float(np.max(np.abs(values - exact)))}
+    _, row = measure(lambda: evaluator.evaluate(changed))
+    differ = np.any(policy != changed, axis=1)
+    out["blocks_kept"] = {**row, "blocks": len(evaluator._systems),
+                          "refactorized": len(np.unique(mdp.decode(np.flatnonzero(differ))[1]))}
+    evaluator = None  # its LUs freed before the next solvers
 
     def iterate():
         values, threshold = np.zeros(mdp.n_states), tol * (1 - mdp.gamma) / mdp.gamma
@@ -192,14 +211,20 @@ def measure_size(n_cells: int, n_flags: int, steps: int, protocol: bool) -> dict
     learner = learners["factored"]
     observer = ObserverPolicy(mdp.n_states, mdp.n_actions, EpsilonSchedule(), rng=None)
     _, stages["observer"] = measure(lambda: observer.set_estimate(learner.pi_hat, steps))
+    truth = TruthCache(mdp)
     _, stages["evaluation"] = measure(lambda: phase_metrics(mdp, mentor, learner, observer,
-                                                            steps))
+                                                            steps, truth=truth))
+    before = observer.policy_matrix()
+    observer.set_estimate(learner.pi_hat, steps + 200)
+    _, stages["evaluation_kept"] = measure(lambda: phase_metrics(mdp, mentor, learner, observer,
+                                                                 steps + 200, truth=truth))
+    truth = None      # its LUs freed before the next stages
     if protocol:
         run = ImitationRun(config, "factored", mdp=mdp, mentor=mentor)
         curve, stages["protocol"] = measure(run.run_all)
         stages["protocol"].update(fits=len(curve) - 1,
                                   value_start=curve[-1].value_start)
-    solvers = compare_solvers(mdp, observer.policy_matrix(), config.value_tol)
+    solvers = compare_solvers(mdp, before, observer.policy_matrix(), config.value_tol)
     return {"n_states": mdp.n_states, "n_cells": n_cells, "n_flags": n_flags, "T": steps,
             "model_nonzeros": int(np.count_nonzero(mdp.probs)), "stages": stages,
             "solvers": solvers}
@@ -215,7 +240,7 @@ def linear_ratios(sizes: list[dict]) -> dict[str, float]:
         if stage in small["stages"] and stage in large["stages"]:
             ratios[stage] = large["stages"][stage]["cpu_s"] / \
                 max(small["stages"][stage]["cpu_s"], 1e-9) / growth
-    for solver in ("spsolve", "iterative"):
+    for solver in SOLVERS[:-1]:
         ratios[solver] = large["solvers"][solver]["cpu_s"] / \
             max(small["solvers"][solver]["cpu_s"], 1e-9) / growth
     return ratios
@@ -232,6 +257,8 @@ def plot(result: dict, path: Path) -> None:
     series = collections.OrderedDict(
         (stage, [r["stages"].get(stage) for r in sizes]) for stage in STAGES)
     series["spsolve (one policy)"] = [r["solvers"]["spsolve"] for r in sizes]
+    series["by blocks (one policy)"] = [r["solvers"]["blocks"] for r in sizes]
+    series["by blocks, LUs kept"] = [r["solvers"]["blocks_kept"] for r in sizes]
     series["iterative evaluation"] = [r["solvers"]["iterative"] for r in sizes]
     series["dense solve"] = [r["solvers"].get("dense") for r in sizes]
     colours = plt.get_cmap("tab20").colors
@@ -288,12 +315,17 @@ def table(result: dict) -> str:
     for stage in STAGES:
         lines.append(f"{stage:<16}" + "".join(cell(r["stages"].get(stage))
                                               for r in result["sizes"]))
-    for solver in ("spsolve", "iterative", "dense"):
+    for solver in SOLVERS:
         lines.append(f"{'eval ' + solver:<16}" + "".join(cell(r["solvers"].get(solver))
                                                          for r in result["sizes"]))
     iterative = [r["solvers"]["iterative"] for r in result["sizes"]]
     lines.append(f"iterative evaluation: {[r['iterations'] for r in iterative]} iterations; "
                  f"largest difference from spsolve {max(r['max_diff'] for r in iterative):.1e}")
+    blocks = [r["solvers"]["blocks"]["max_diff"] for r in result["sizes"]]
+    kept = [(r["solvers"]["blocks_kept"]["refactorized"], r["solvers"]["blocks_kept"]["blocks"])
+            for r in result["sizes"]]
+    lines.append(f"by blocks: largest difference from spsolve {max(blocks):.1e}; blocks "
+                 f"factorized again / blocks, LUs kept: {kept}")
     lines.append("CPU time growth / growth of S, to the largest size (1 = linear): " + ", ".join(
         f"{stage} {ratio:.2f}" for stage, ratio in result["linear_ratio"].items()))
     return "\n".join(lines)
