@@ -16,21 +16,23 @@ stage began (what the stage itself needed at most). The stages:
 - ``evaluation``: one ``phase_metrics`` of the factored learner (pi and tau errors, V(start) of
   the observer's and the greedy policy by exact solves) with a fresh ``TruthCache``: every
   block of the policy evaluation factorized (the first evaluation of a run);
-- ``evaluation_kept``: the next one with the same cache, the observer's epsilon moved on (as
-  after the next phase): the blocks whose policy rows stayed keep their LUs (every evaluation
-  of a run but the first);
-- ``protocol`` (largest size only): one ``ImitationRun`` of the factored model, T = 5000 in 25
-  phases of 200 steps, a fit and an evaluation after each (the mentor given).
+- ``evaluation_kept``: the next one with the same cache, after a refit (as after the next
+  phase): the blocks whose policy rows stayed keep their LUs (every evaluation of a run but the
+  first);
+- ``protocol`` (the two largest sizes): one ``ImitationRun`` of the factored model, T = 5000 in
+  25 phases of 200 steps, a fit and an evaluation after each (the mentor given);
+- ``protocol_before`` (the second largest size): the same run evaluated as before the blocks
+  (:class:`WholeSystemTruth`), the baseline in the same run.
 
 Policy evaluation is compared on the system (I - gamma P_pi) V = r_pi of the observer's policy
 around the fitted estimate: ``spsolve`` of the whole system (what evaluation did before), the
 ``PolicyEvaluator`` by blocks of flag sets (``blocks``: every block factorized; ``blocks_kept``:
-another policy differing from it in the rows of the mentor's states, its other blocks' LUs
-kept), iterative evaluation (V <- r_pi + gamma P_pi V, stopped as value iteration stops) and,
-where the matrix fits (S <= DENSE_MAX), a dense solve. ``linear_ratio`` of a stage is its growth
-in CPU time from 10^4 to 10^6 states divided by the growth of S: 1 is linear, the target is at
-most 2. Times are compared in CPU seconds: on a machine shared with other jobs the wall time of
-a stage depends on them.
+then the greedy policy, which differs from it in the rows of the mentor's states, the other
+blocks' LUs kept), iterative evaluation (V <- r_pi + gamma P_pi V, stopped as value iteration
+stops) and, where the matrix fits (S <= DENSE_MAX), a dense solve. ``linear_ratio`` of a stage
+is its growth in CPU time from 10^4 to 10^6 states divided by the growth of S: 1 is linear, the
+target is at most 2. Times are compared in CPU seconds: on a machine shared with other jobs the
+wall time of a stage depends on them.
 
 The full run writes the log-log plot ``docs/scale/scale.png``; ``--quick`` stops at 10^4
 states with T = 1000 and writes no plot.
@@ -47,14 +49,19 @@ from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
 from imitation_ros.config import ProtocolConfig
-from imitation_ros.control.exploration import EpsilonSchedule, ObserverPolicy
+from imitation_ros.control.exploration import (
+    EpsilonSchedule,
+    ObserverPolicy,
+    epsilon_greedy_policy,
+    greedy_sets,
+)
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.control.planning import PolicyEvaluator
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.gridmap import ACTION_OFFSETS, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.learning.evaluation import TruthCache, phase_metrics
+from imitation_ros.learning.evaluation import TruthCache, dynamics_errors, phase_metrics
 from imitation_ros.learning.learner import ImitationLearner
 
 #: (open cells, flags) of the maps: cells x 2^flags states.
@@ -66,7 +73,7 @@ DENSE_MAX = 10_000
 SEED = 0
 PLOT = Path(__file__).resolve().parent.parent / "docs" / "scale" / "scale.png"
 STAGES = ("build", "mentor", "stream", "fit_factored", "fit_unfactored", "observer",
-          "evaluation", "evaluation_kept", "protocol")
+          "evaluation", "evaluation_kept", "protocol", "protocol_before")
 SOLVERS = ("spsolve", "blocks", "blocks_kept", "iterative", "dense")
 
 
@@ -193,7 +200,26 @@ def compare_solvers(mdp: FlagWorldMDP, policy: np.ndarray, changed: np.ndarray,
     return out
 
 
-def measure_size(n_cells: int, n_flags: int, steps: int, protocol: bool) -> dict:
+class WholeSystemTruth(TruthCache):
+    """Evaluation as it was before the blocks (the same-run baseline of ``protocol_before``):
+    V(start) by one ``spsolve`` of the whole system a policy, the tau errors at every state."""
+
+    def values_start(self, *policies: np.ndarray) -> list[float]:
+        mdp, values = self.mdp, []
+        for policy in policies:
+            system = sparse.identity(mdp.n_states, format="csc") - \
+                mdp.gamma * mdp.policy_matrix(policy)
+            reward = np.sum(policy * mdp.rewards, axis=1)
+            values.append(float(spsolve(system.tocsc(), reward)[mdp.start_state]))
+        return values
+
+    def dynamics_errors(self, model) -> np.ndarray:
+        return dynamics_errors(model, self.mdp)
+
+
+def measure_size(n_cells: int, n_flags: int, steps: int, protocol: bool | str) -> dict:
+    """The stages at one size; ``protocol``: True for a protocol run, "with baseline" for the
+    run with the evaluation of before too."""
     text = random_map(n_cells, n_flags, SEED)
     stages = {}
 
@@ -214,17 +240,21 @@ def measure_size(n_cells: int, n_flags: int, steps: int, protocol: bool) -> dict
     truth = TruthCache(mdp)
     _, stages["evaluation"] = measure(lambda: phase_metrics(mdp, mentor, learner, observer,
                                                             steps, truth=truth))
-    before = observer.policy_matrix()
+    policy = observer.policy_matrix()
+    greedy = epsilon_greedy_policy(greedy_sets(learner.pi_hat), 0.0)
+    learner.fit()      # a refit from the next start (as each phase refits): pi-hat moves a little
     observer.set_estimate(learner.pi_hat, steps + 200)
     _, stages["evaluation_kept"] = measure(lambda: phase_metrics(mdp, mentor, learner, observer,
                                                                  steps + 200, truth=truth))
     truth = None      # its LUs freed before the next stages
-    if protocol:
-        run = ImitationRun(config, "factored", mdp=mdp, mentor=mentor)
-        curve, stages["protocol"] = measure(run.run_all)
-        stages["protocol"].update(fits=len(curve) - 1,
-                                  value_start=curve[-1].value_start)
-    solvers = compare_solvers(mdp, before, observer.policy_matrix(), config.value_tol)
+    for stage, baseline in (("protocol", False), ("protocol_before", True)):
+        if protocol and (stage == "protocol" or protocol == "with baseline"):
+            run = ImitationRun(config, "factored", mdp=mdp, mentor=mentor)
+            if baseline:
+                run.truth = WholeSystemTruth(mdp)
+            curve, stages[stage] = measure(run.run_all)
+            stages[stage].update(fits=len(curve) - 1, value_start=curve[-1].value_start)
+    solvers = compare_solvers(mdp, policy, greedy, config.value_tol)
     return {"n_states": mdp.n_states, "n_cells": n_cells, "n_flags": n_flags, "T": steps,
             "model_nonzeros": int(np.count_nonzero(mdp.probs)), "stages": stages,
             "solvers": solvers}
@@ -291,7 +321,10 @@ def plot(result: dict, path: Path) -> None:
 
 def run(quick: bool) -> dict:
     sizes_spec, steps = (QUICK_SIZES, T_QUICK) if quick else (SIZES, T_FULL)
-    sizes = [measure_size(cells, flags, steps, protocol=i == len(sizes_spec) - 1)
+    # protocol runs at the two largest sizes, the second also with the evaluation of before
+    sizes = [measure_size(cells, flags, steps,
+                          protocol={len(sizes_spec) - 1: True,
+                                    len(sizes_spec) - 2: "with baseline"}.get(i, False))
              for i, (cells, flags) in enumerate(sizes_spec)]
     result = {"config": {"quick": quick, "T": steps, "seed": SEED}, "sizes": sizes,
               "linear_ratio": linear_ratios(sizes)}
