@@ -435,13 +435,13 @@ class PoseSensor(Sensor):
         if total <= 0:
             return self.sigma
         if self.method == "centre":
-            return math.sqrt(float(np.dot(weight, dx ** 2 + dy ** 2)) / (2 * total))
+            return math.sqrt(float(np.sum(weight * (dx ** 2 + dy ** 2))) / (2 * total))
 
         def minus_expected_log_mass(log_sigma):
             sigma = math.exp(log_sigma)
             with np.errstate(divide="ignore"):
                 mass = self._cell_mass(dx, sigma) * self._cell_mass(dy, sigma)
-                return -float(np.dot(weight, np.log(np.maximum(mass, 1e-300))))
+                return -float(np.sum(weight * np.log(np.maximum(mass, 1e-300))))
 
         found = optimize.minimize_scalar(minus_expected_log_mass, method="bounded",
                                          bounds=(math.log(1e-3), math.log(100.0)),
