@@ -35,6 +35,7 @@ setup(
         "console_scripts": [
             "imitation-ros = imitation_ros.cli.main:main",
             "mentor_sim = imitation_ros.ros.nodes.mentor_sim:main",
+            "mentor_tracker = imitation_ros.ros.nodes.mentor_tracker:main",
             "observer_agent = imitation_ros.ros.nodes.observer_agent:main",
             "em_learner = imitation_ros.ros.nodes.em_learner:main",
             "em_learner_managed = imitation_ros.ros.nodes.em_learner_managed:main",

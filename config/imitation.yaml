@@ -3,7 +3,7 @@
 # `/**` matches every node in any namespace; `-p name:=value` overrides it.
 /**:
   ros__parameters:
-    # min_subscribers: each node's own default (em_learner 0, mentor_sim 1, observer_agent 1)
+    # min_subscribers: each node's own default (em_learner 0, mentor_tracker 1, mentor_sim 1, observer_agent 1)
     # every node of a run
     mode: "sync"
     seed: 0
@@ -17,8 +17,12 @@
     epsilon_end: 0.05
     epsilon_half_life: 1000.0
     stale_after: 5.0
+    observation_model: "exact"
+    observation_noise: 0.0
+    observation_dropout: 0.0
+    observation_period: 1.0
     # recorder
-    topics: ["map", "mentor/state", "mentor/pose", "observer/experience", "observer/pose", "learner/policy", "learner/dynamics", "learner/diagnostics", "mentor/diagnostics", "observer/diagnostics"]
+    topics: ["map", "mentor/state", "mentor/pose", "mentor/observation", "observer/experience", "observer/pose", "learner/policy", "learner/dynamics", "learner/diagnostics", "mentor/diagnostics", "observer/diagnostics"]
     bag: ""
     chunk_size: 786432
     chunk_seconds: 1.0

@@ -20,6 +20,7 @@ from imitation_ros import settings
 from imitation_ros.control.exploration import EpsilonSchedule
 from imitation_ros.domain.gridmap import GridMap, flagworld, parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
+from imitation_ros.domain.sensor import Sensor, make_sensor
 from imitation_ros.errors import UserError
 from imitation_ros.learning.reward_informed import RewardInformedPlanner
 
@@ -183,21 +184,40 @@ class RunConfig:
     rate: float = settings.default("rate")
     #: where the nodes read the map ("" = the shipped FlagWorld); protocol.map_text is its text
     map_file: str = settings.default("map_file")
+    #: how the learner sees the mentor (settings.OBSERVATION_SETTINGS; exact: no sensor)
+    observation_model: str = settings.default("observation_model")
+    observation_noise: float = settings.default("observation_noise")
+    observation_dropout: float = settings.default("observation_dropout")
+    observation_period: float = settings.default("observation_period")
 
     def __post_init__(self):
-        for name in ("model", "mode", "run", "rate"):
+        for name in ("model", "mode", "run", "rate", *settings.OBSERVATION_SETTINGS):
             settings.get(name).check(getattr(self, name))
+
+    def sensor(self) -> Sensor | None:
+        """The sensor the learner sees the mentor through (None: exact states); a UserError for
+        a noise the model does not take."""
+        if self.observation_model == "exact":
+            return None
+        try:
+            return make_sensor(self.protocol.grid(), self.observation_model,
+                               self.observation_noise, self.observation_dropout)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
 
     def parameters(self) -> dict:
         """The ROS parameters of every node of the run (one ``/**`` block serves them all)."""
         return {**self.protocol.parameters(), "mode": self.mode, "run": self.run,
                 "rate": float(self.rate), "map_file": self.map_file, "model": self.model,
+                **{name: getattr(self, name) for name in settings.OBSERVATION_SETTINGS},
                 **RUN_FIXED}
 
     def to_json(self) -> str:
         return json.dumps({"protocol": self.protocol.to_dict(), "model": self.model,
                            "mode": self.mode, "run": self.run, "rate": self.rate,
-                           "map_file": self.map_file}, indent=1)
+                           "map_file": self.map_file,
+                           **{name: getattr(self, name)
+                              for name in settings.OBSERVATION_SETTINGS}}, indent=1)
 
     @classmethod
     def from_json(cls, text: str) -> "RunConfig":
@@ -247,7 +267,8 @@ def _run_json_types() -> dict:
         *parent, leaf = path.split(".")
         (protocol[parent[0]] if parent else protocol)[leaf] = settings.get(name).type
     return {"protocol": protocol, **{name: settings.get(name).type
-                                     for name in ("model", "mode", "run", "rate", "map_file")}}
+                                     for name in ("model", "mode", "run", "rate", "map_file",
+                                                  *settings.OBSERVATION_SETTINGS)}}
 
 
 def _typed(data, types: dict, where: str) -> dict:

@@ -31,6 +31,8 @@ OK, WARN, ERROR, STALE = 0, 1, 2, 3
 MAP = "map"
 MENTOR_STATE = "mentor/state"
 MENTOR_POSE = "mentor/pose"
+#: What a sensor reports of the mentor (mentor_tracker, or any tracker remapped in).
+MENTOR_OBSERVATION = "mentor/observation"
 OBSERVER_EXPERIENCE = "observer/experience"
 OBSERVER_POSE = "observer/pose"
 POLICY = "learner/policy"
@@ -42,8 +44,9 @@ OBSERVER_DIAGNOSTICS = "observer/diagnostics"
 #: The visualizer's picture of the run (derived from the run's topics, so not recorded).
 POLICY_MARKERS = "learner/policy_markers"
 #: Every topic of a run (what a recorder records).
-TOPIC_NAMES = (MAP, MENTOR_STATE, MENTOR_POSE, OBSERVER_EXPERIENCE, OBSERVER_POSE, POLICY,
-               DYNAMICS, DIAGNOSTICS, MENTOR_DIAGNOSTICS, OBSERVER_DIAGNOSTICS)
+TOPIC_NAMES = (MAP, MENTOR_STATE, MENTOR_POSE, MENTOR_OBSERVATION, OBSERVER_EXPERIENCE,
+               OBSERVER_POSE, POLICY, DYNAMICS, DIAGNOSTICS, MENTOR_DIAGNOSTICS,
+               OBSERVER_DIAGNOSTICS)
 #: The learner's services (std_srvs/Trigger), relative names as the topics'.
 REFIT_SERVICE = "learner/refit"
 SAVE_CHECKPOINT_SERVICE = "learner/save_checkpoint"
@@ -418,6 +421,86 @@ def decode_pose(msg, n_rows: int) -> tuple[int, int]:
         raise ContractError("bad_layout", f"pose: frame {msg.header.frame_id!r}, expected "
                                           f"{FRAME_ID!r}")
     return n_rows - 1 - math.floor(msg.pose.position.y), math.floor(msg.pose.position.x)
+
+
+# -- mentor/observation: geometry_msgs/PoseWithCovarianceStamped ---------------------------------
+#: The contract of one frame (what :func:`observation_fields` writes and
+#: :func:`decode_observation` reads; the learner reads nothing else of the message):
+#:
+#: - ``header.frame_id``: ``map``; ``header.stamp``: the frame's step on the step clock,
+#:   ``step x observation_period`` (a frame's step is its stamp / observation_period, rounded);
+#: - ``pose.pose.position.x``, ``.y``: where the mentor was seen, in ``map`` coordinates (1 m
+#:   cells, origin at the map's lower-left corner: :func:`cell_centre`); a cell sensor reports
+#:   the centre of the cell it saw; ``orientation`` the identity (not read);
+#: - ``pose.covariance`` (6 x 6, row-major over x, y, z, roll, pitch, yaw): entries 0, 1, 6, 7
+#:   are the x/y covariance: a pose sensor's sigma^2 I, a cell sensor's the spread of a position
+#:   within the cell (CELL_VARIANCE on the diagonal); the others 0;
+#: - ``pose.pose.position.z``: the flag set seen (bit i = flag i held) by a sensor that sees the
+#:   flags (``exact``, ``cell``); 0 from one that does not (read only by a learner whose
+#:   observation model sees flags);
+#: - a frame the sensor missed is still published, as **not detected**: x and y variances
+#:   +inf (no information, a flat likelihood) and the position NaN. It keeps the step in the
+#:   chain (and completes a phase in sync mode); a step with no frame at all is missing too.
+CELL_VARIANCE = 1.0 / 12.0
+#: Covariance indices of x/y in the 6 x 6 matrix: xx, xy, yx, yy.
+XY_COVARIANCE = (0, 1, 6, 7)
+
+
+class ObservationFrame(NamedTuple):
+    """One mentor/observation frame as plain values: its step, the position (None: not
+    detected), its x/y covariance (xx, xy, yx, yy; None when not detected) and ``z`` (the flag
+    set of a sensor that sees flags)."""
+
+    step: int
+    position: tuple[float, float] | None
+    covariance: tuple[float, float, float, float] | None = None
+    z: float = 0.0
+
+
+def _period_ns(period: float) -> int:
+    period_ns = round(period * 1e9)
+    if period_ns < 1:
+        raise ValueError(f"observation_period must be at least 1 ns, got {period!r}")
+    return period_ns
+
+
+def observation_fields(frame: ObservationFrame, period: float) -> dict:
+    """The message fields of ``frame``: ``stamp_ns``, ``x``, ``y``, ``z`` and ``covariance``
+    (the 36 values); the ROS encoder (``ros/contract.py``) copies them into the message."""
+    covariance = [0.0] * 36
+    if frame.position is None:
+        x = y = math.nan
+        covariance[XY_COVARIANCE[0]] = covariance[XY_COVARIANCE[3]] = math.inf
+    else:
+        x, y = frame.position
+        for index, value in zip(XY_COVARIANCE, frame.covariance or (0.0,) * 4):
+            covariance[index] = float(value)
+    return {"stamp_ns": int(frame.step) * _period_ns(period), "x": float(x), "y": float(y),
+            "z": float(frame.z), "covariance": covariance}
+
+
+def decode_observation(msg, period: float) -> ObservationFrame:
+    """A mentor/observation message (any PoseWithCovarianceStamped in ``map``) as a frame."""
+    if msg.header.frame_id != FRAME_ID:
+        raise ContractError("bad_layout", f"{MENTOR_OBSERVATION}: frame "
+                                          f"{msg.header.frame_id!r}, expected {FRAME_ID!r}")
+    values = list(msg.pose.covariance)
+    if len(values) != 36:
+        raise ContractError("bad_layout", f"{MENTOR_OBSERVATION}: {len(values)} covariance "
+                                          "values, expected 36")
+    stamp_ns = int(msg.header.stamp.sec) * 10 ** 9 + int(msg.header.stamp.nanosec)
+    period_ns = _period_ns(period)
+    step = (stamp_ns + period_ns // 2) // period_ns
+    xx, xy, yx, yy = (float(values[i]) for i in XY_COVARIANCE)
+    if xx == math.inf and yy == math.inf:
+        return ObservationFrame(step, None)
+    position = msg.pose.pose.position
+    x, y, z = float(position.x), float(position.y), float(position.z)
+    if not all(math.isfinite(v) for v in (x, y, z, xx, xy, yx, yy)):
+        raise ContractError("bad_value", f"{MENTOR_OBSERVATION}: the position and the x/y "
+                                         "covariance must be finite (or the variances +inf: "
+                                         "not detected)")
+    return ObservationFrame(step, (x, y), (xx, xy, yx, yy), z)
 
 
 def format_value(value) -> str:

@@ -26,9 +26,12 @@ from imitation_ros.errors import UserError
 from imitation_ros.messages import TOPIC_NAMES
 
 #: The nodes of a run, in start order (the launcher stops them in reverse).
-SYSTEM_NODES = ("recorder", "em_learner", "mentor_sim", "observer_agent")
+SYSTEM_NODES = ("recorder", "em_learner", "mentor_tracker", "mentor_sim", "observer_agent")
 SIMULATORS = ("mentor_sim", "observer_agent")
 RUN_NODES = ("em_learner", *SIMULATORS)
+#: The simulated sensor between the mentor and the learner (started unless the observation
+#: model is ``exact``).
+TRACKER = "mentor_tracker"
 #: Every node with parameters (the visualizer and the replayer are not part of a run).
 NODES = (*SYSTEM_NODES, "visualizer", "replayer")
 
@@ -38,10 +41,17 @@ MODES = ("sync", "free")
 MODELS = ("unfactored", "factored")
 #: What the observer acts around: pi-hat^m (ParamImit, the paper) or ParamImit+R's plan.
 OBSERVER_POLICIES = ("imitate", "plan")
+#: How the learner sees the mentor (imitation_ros.domain.sensor): exact states on mentor/state,
+#: or a sensor's frames on mentor/observation.
+OBSERVATION_MODELS = ("exact", "cell", "location", "pose")
 #: The settings the learner's estimates depend on (the rest evaluate them, pace or record the
 #: run): what an offline refit (`imitation-ros learn`) must know to equal the live learner.
 ESTIMATE_SETTINGS = ("model", "mode", "seed", "run", "refit_every", "map_file", "em_n_iter",
                      "em_tol", "tau_prior", "pi_prior", "em_init")
+#: The sensor's settings (the learner's estimates depend on the first, second and fourth too;
+#: an offline refit takes them from the run's recorded settings).
+OBSERVATION_SETTINGS = ("observation_model", "observation_noise", "observation_dropout",
+                        "observation_period")
 #: Why a setting is read-only, unless it says otherwise.
 FIXED_AT_START = "read once at start-up; restart the node to change it"
 _WORLD_FIXED = "the world and the mentor's policy are built from it at start-up"
@@ -137,14 +147,15 @@ def _s(name, default, help, nodes, low=None, high=None, **kw) -> Setting:
 
 _EVERY_RUN_NODE = RUN_NODES
 _WORLD_NODES = RUN_NODES           # the learner reads the world to evaluate
+_SEEDED = (*RUN_NODES, TRACKER)    # the tracker draws from its own stream of the run's seed
 SETTINGS: tuple[Setting, ...] = (
     # -- the run ----------------------------------------------------------------------------------
     _s("mode", "sync", "sync: lockstep per phase, deterministic (equals the batch protocol); "
        "free: mentor and observer step at `rate` Hz", _EVERY_RUN_NODE, choices=MODES, shared=True,
        fixed=_RUN_FIXED),
     _s("seed", 0, "seed of the run; each component draws from its own stream of it",
-       _EVERY_RUN_NODE, low=0, shared=True, fixed=_RUN_FIXED),
-    _s("run", 0, "run index (a second key of the random streams)", _EVERY_RUN_NODE, low=0,
+       _SEEDED, low=0, shared=True, fixed=_RUN_FIXED),
+    _s("run", 0, "run index (a second key of the random streams)", _SEEDED, low=0,
        shared=True, fixed=_RUN_FIXED),
     _s("refit_every", 200, "the learner refits every this many mentor steps (the phase length "
        "in sync mode)", _EVERY_RUN_NODE, low=1, shared=True, flag="--step",
@@ -153,7 +164,7 @@ SETTINGS: tuple[Setting, ...] = (
        fixed="the simulators' sync-mode phases must stay those of the learner; free mode does "
        "not use it here"),
     # -- the world --------------------------------------------------------------------------------
-    _s("map_file", "", "ASCII map file; empty = the shipped FlagWorld", _WORLD_NODES, shared=True,
+    _s("map_file", "", "ASCII map file; empty = the shipped FlagWorld", _SEEDED, shared=True,
        flag="--map", fixed=_WORLD_FIXED),
     _s("slip", 0.1, "probability of a perpendicular move (half to each side)", _WORLD_NODES,
        low=0.0, high=1.0, shared=True, fixed=_WORLD_FIXED),
@@ -187,7 +198,8 @@ SETTINGS: tuple[Setting, ...] = (
        SIMULATORS, low=0.0, high=3600.0),
     _s("stale_after", 5.0, "a stream silent this many seconds while more is due is reported "
        "stopped (ERROR on /diagnostics): the learner's mentor/state and observer/experience, a "
-       "sync-mode simulator's learner/policy", RUN_NODES, low=0.1, high=86400.0, shared=True),
+       "sync-mode simulator's learner/policy, the tracker's mentor/state", _SEEDED, low=0.1,
+       high=86400.0, shared=True),
     _s("exit_at_t_max", False, "exit (0) at t_max: in sync mode once the learner has answered "
        "the last phase, in free mode once the last step is acknowledged (the learner took it); "
        "a launched run ends when the simulators do", SIMULATORS),
@@ -240,6 +252,24 @@ SETTINGS: tuple[Setting, ...] = (
        ("em_learner",)),
     _s("checkpoint_every", 1, "write the checkpoint every this many fits (0 = only at shutdown)",
        ("em_learner",), low=0),
+    # -- the mentor seen through a sensor (mentor_tracker and the learner) -------------------------
+    _s("observation_model", "exact", "how the learner sees the mentor: exact = its states on "
+       "mentor/state; cell (noisy cell, flags seen), location (noisy cell, flags hidden) or pose "
+       "(x, y with Gaussian noise, flags hidden) = a sensor's frames on mentor/observation "
+       "(docs/noise.md)", ("em_learner", TRACKER), choices=OBSERVATION_MODELS, shared=True,
+       flag="--observation", fixed=_MODEL_FIXED),
+    _s("observation_noise", 0.0, "the sensor's noise: rho (the chance of reporting a "
+       "neighbouring cell) for cell and location, sigma (cells) for pose", ("em_learner", TRACKER),
+       low=0.0, high=1e3, shared=True, flag="--noise", fixed=_MODEL_FIXED),
+    _s("observation_dropout", 0.0, "the chance that the sensor misses a frame (published as "
+       "not detected, a step the learner knows nothing of)", ("em_learner", TRACKER), low=0.0,
+       high=1.0, shared=True, flag="--dropout", fixed=_MODEL_FIXED),
+    _s("observation_period", 1.0, "seconds per step of mentor/observation's stamps: a frame's "
+       "step is its stamp / observation_period (the tracker stamps step t at t x this)",
+       ("em_learner", TRACKER), low=1e-9, high=1e6, shared=True, fixed=_MODEL_FIXED),
+    _s("min_subscribers", 1, "relay nothing until this many subscribers match "
+       "mentor/observation (the learner, a recorder); mentor/state is queued meanwhile",
+       (TRACKER,), low=0, high=1000),
     # -- the recorder -----------------------------------------------------------------------------
     _s("topics", TOPIC_NAMES, "topics to record; relative names resolve in the node's "
        "namespace (default: every topic of the contract)", ("recorder",)),

@@ -1,5 +1,6 @@
 """`ros2 launch imitation_ros imitation.launch.py [mode:=free] [model:=factored] [seed:=3] ...`:
-the recorder, em_learner, mentor_sim and observer_agent with config/imitation.yaml, the same
+the recorder, em_learner, mentor_tracker (observation_model:=cell|location|pose only),
+mentor_sim and observer_agent with config/imitation.yaml, the same
 system `imitation-ros launch` starts, stopped the same way at t_max.
 
 Nodes, arguments (with their descriptions and defaults) and per-node parameters come from
@@ -14,6 +15,7 @@ import signal
 
 from ament_index_python.packages import get_package_share_directory
 from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+from launch.conditions import LaunchConfigurationNotEquals
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown, matches_action
 from launch.events.process import SignalProcess
@@ -45,9 +47,12 @@ def generate_launch_description():
         overrides.update(system.node_parameters(executable, recorder=True, monitor=False))
         if executable == "recorder":
             overrides["bag"] = LaunchConfiguration("bag")
+        # the tracker only where the learner sees the mentor through a sensor (system.runs)
+        condition = {"condition": LaunchConfigurationNotEquals("observation_model", "exact")} \
+            if executable == system.TRACKER else {}
         nodes[executable] = Node(package="imitation_ros", executable=executable, output="screen",
                                  namespace=LaunchConfiguration("namespace"),
-                                 parameters=[params, overrides])
+                                 parameters=[params, overrides], **condition)
     stop = [
         RegisterEventHandler(OnProcessExit(
             target_action=nodes[system.END_OF_RUN],

@@ -45,10 +45,11 @@ import numpy as np
 from scipy import special
 
 from imitation_ros.domain.gridmap import ACTION_OFFSETS, GridMap
-from imitation_ros.messages import cell_centre
+from imitation_ros.messages import CELL_VARIANCE, ObservationFrame, cell_centre
+from imitation_ros.settings import OBSERVATION_MODELS
 
 #: The observation models by name (the experiment's and the settings' choices).
-OBSERVATIONS = ("exact", "cell", "location", "pose")
+OBSERVATIONS = OBSERVATION_MODELS
 
 
 class Likelihood(NamedTuple):
@@ -445,3 +446,54 @@ def make_sensor(grid: GridMap, observation: str = "exact", noise: float = 0.0,
         raise ValueError(f"observation must be one of {', '.join(OBSERVATIONS)}, "
                          f"got {observation!r}")
     return Dropout(grid, inner=sensor, delta=dropout) if dropout else sensor
+
+
+# -- frames: an observation on mentor/observation (the contract: imitation_ros.messages) ---------
+def _core(sensor: Sensor) -> Sensor:
+    """The model that gives the observations' form (the one a Dropout wraps)."""
+    return sensor.inner if isinstance(sensor, Dropout) else sensor
+
+
+def observation_frame(sensor: Sensor, step: int, observation) -> ObservationFrame:
+    """The mentor/observation frame of ``observation`` (what ``sensor.sample`` gave at
+    ``step``; None: not detected)."""
+    if observation is None:
+        return ObservationFrame(int(step), None)
+    core = _core(sensor)
+    if isinstance(core, PoseSensor):
+        covariance = core.covariance if observation.covariance is None else \
+            observation.covariance
+        return ObservationFrame(int(step), (observation.x, observation.y),
+                                tuple(float(v) for v in np.ravel(covariance)))
+    code = int(observation)
+    flags = isinstance(core, CellNoise) and core.flags
+    location, mask = divmod(code, core.n_masks) if flags else (code, 0)
+    x, y = (float(v) for v in core.centres[location])
+    return ObservationFrame(int(step), (x, y), (CELL_VARIANCE, 0.0, 0.0, CELL_VARIANCE),
+                            float(mask))
+
+
+def frame_observation(sensor: Sensor, frame: ObservationFrame):
+    """What ``sensor``'s learner makes of a frame from any tracker: None (not detected), a
+    :class:`Pose` with the frame's covariance (pose), or the code of the open cell the position
+    falls in, with the flag set of ``z`` for a sensor that sees flags; a ValueError saying why
+    a frame does not fit (a wall or off the map, flags that are not a set of this map's)."""
+    if frame.position is None:
+        return None
+    core = _core(sensor)
+    x, y = frame.position
+    if isinstance(core, PoseSensor):
+        return core.observe(x, y, np.reshape(frame.covariance, (2, 2)))
+    rows, cols = core.grid.shape
+    row, col = rows - 1 - math.floor(y), math.floor(x)
+    location = core.grid.location_index()[row, col] if 0 <= row < rows and 0 <= col < cols \
+        else -1
+    if location < 0:
+        raise ValueError(f"({x:g}, {y:g}) is not in an open cell of the map")
+    if not (isinstance(core, CellNoise) and core.flags):
+        return int(location)
+    mask = frame.z
+    if not (mask == int(mask) and 0 <= mask < core.n_masks):
+        raise ValueError(f"flag set {mask!r} (position.z) is not one of this map's "
+                         f"(0..{core.n_masks - 1})")
+    return int(location) * core.n_masks + int(mask)

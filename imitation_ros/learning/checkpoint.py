@@ -25,9 +25,11 @@ import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.domain.sensor import Pose
 from imitation_ros.errors import UserError
 from imitation_ros.learning.em import DynamicsEstimate, EMState
 from imitation_ros.learning.learner import Held, ImitationLearner, LearnerState, StreamState
+from imitation_ros.learning.observed import MentorObservations
 
 FORMAT = "imitation_ros.learner_checkpoint"
 #: 2: the streams' state has the jump and the held message too.
@@ -43,6 +45,12 @@ FIRST_ENTRIES = {"format": 4 * len(FORMAT), "version": 8, "settings": 4 * 4096}
 #: at most em n_iter + 1 numbers of at most HISTORY_CHARS characters each).
 SCALARS_CHARS = 64 * 1024
 HISTORY_CHARS = 32
+#: A learner with a sensor keeps every mentor frame: the most a checkpoint holds (the file's size
+#: bounds each entry too), and each frame's row: (code or x, y, covariance xx, xy, yx, yy), NaN
+#: where a value is absent (a code has no y; a pose without its own covariance; a missing frame
+#: is all NaN).
+MAX_FRAMES = 2 ** 28
+FRAME_ROW = 6
 
 
 def save_checkpoint(learner: ImitationLearner | LearnerState, path: str | Path) -> None:
@@ -120,7 +128,9 @@ def _entry_bytes(learner: ImitationLearner) -> dict[str, int]:
                 "tau_default": C * A, "counts_shape": 2, "counts_mentor_keys": S * S,
                 "counts_mentor_counts": S * S, "counts_observer_keys": S * A * S,
                 "counts_observer_counts": S * A * S, "factoring_n_masks": 1,
-                "factoring_picked": C, "factoring_clearing_location": 1}
+                "factoring_picked": C, "factoring_clearing_location": 1,
+                "observation_lengths": MAX_FRAMES, "observation_frames": FRAME_ROW * MAX_FRAMES,
+                "observation_last_step": 1}
     # numbers take 8 bytes at most, characters 4 (numpy's str arrays are UCS-4)
     return {"scalars": 4 * (SCALARS_CHARS + HISTORY_CHARS * history),
             **{name: 8 * n for name, n in elements.items()}}
@@ -203,7 +213,26 @@ def _encode(state: LearnerState) -> dict[str, np.ndarray]:
     arrays.update({f"counts_{k}": v for k, v in state.counts.items()})
     if state.factoring is not None:
         arrays.update({f"factoring_{k}": v for k, v in state.factoring.to_arrays().items()})
+    if state.observations is not None:
+        arrays.update(_observation_arrays(state.observations))
     return arrays
+
+
+def _observation_arrays(observations: MentorObservations) -> dict[str, np.ndarray]:
+    rows = np.full((observations.n_frames, FRAME_ROW), np.nan)
+    for row, observation in zip(rows, observations.frames()):
+        if isinstance(observation, Pose):
+            row[:2] = observation.x, observation.y
+            if observation.covariance is not None:
+                row[2:] = np.ravel(observation.covariance)
+        elif observation is not None:
+            row[0] = int(observation)
+    last = observations.last_step
+    return {"observation_lengths": np.array([len(s) for s in observations.segments],
+                                            dtype=np.int64),
+            "observation_frames": rows,
+            "observation_last_step": np.array([_MISSING if last is None else last],
+                                              dtype=np.int64)}
 
 
 def _stream_array(stream: StreamState) -> np.ndarray:
@@ -236,7 +265,36 @@ def _decode(arrays: dict[str, np.ndarray]) -> LearnerState:
         mentor_stream=_stream_state(arrays["mentor_stream"], "mentor"),
         observer_stream=_stream_state(arrays["observer_stream"], "observer"),
         rejected=scalars["rejected"], fits=scalars["fits"], rng=scalars["rng"],
-        model=_em_state(arrays, scalars["model"]))
+        model=_em_state(arrays, scalars["model"]),
+        observations=_observations(arrays) if "observation_frames" in arrays else None)
+
+
+def _observations(arrays: dict[str, np.ndarray]) -> MentorObservations:
+    """:func:`_observation_arrays` back (the learner checks the observations themselves)."""
+    lengths, rows, last = (arrays[f"observation_{k}"] for k in ("lengths", "frames",
+                                                                 "last_step"))
+    if lengths.ndim != 1 or lengths.dtype.kind != "i" or np.any(lengths < 1) or \
+            rows.shape != (int(lengths.sum()), FRAME_ROW) or rows.dtype.kind != "f" or \
+            last.shape != (1,) or last.dtype.kind != "i" or last[0] < _MISSING:
+        raise ValueError("the mentor observations are malformed")
+    if np.isinf(rows).any():
+        raise ValueError("the mentor observations are malformed")
+    frames = []
+    for row in rows:
+        if np.isnan(row[0]):
+            frames.append(None)
+        elif np.isnan(row[1]):
+            if row[0] != np.floor(row[0]):
+                raise ValueError("the mentor observations are malformed")
+            frames.append(int(row[0]))
+        else:
+            covariance = None if np.isnan(row[2:]).all() else row[2:].reshape(2, 2).copy()
+            frames.append(Pose(float(row[0]), float(row[1]), covariance))
+    observations = MentorObservations()
+    starts = np.concatenate([[0], np.cumsum(lengths)])
+    observations.segments = [frames[a:b] for a, b in zip(starts[:-1], starts[1:])]
+    observations.last_step = None if last[0] == _MISSING else int(last[0])
+    return observations
 
 
 def _stream_state(values: np.ndarray, who: str) -> StreamState:

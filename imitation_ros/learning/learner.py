@@ -189,6 +189,8 @@ class LearnerState:
     fits: int
     rng: dict
     model: EMState
+    #: a learner with a sensor: the mentor's observations (its mentor stream is then unused)
+    observations: MentorObservations | None = None
 
 
 @dataclass(frozen=True)
@@ -239,14 +241,44 @@ class ImitationLearner:
 
     # -- evidence ------------------------------------------------------------------------------
     def observe_mentor_observation(self, step: int, observation,
-                                   episode_start: bool = False) -> None:
+                                   episode_start: bool = False) -> Admission:
         """Feed what the sensor reported of the mentor at ``step`` (None: nothing); steps
-        skipped are missing frames (see :class:`MentorObservations`)."""
+        skipped are missing frames (see :class:`MentorObservations`). Rejected (counted as
+        ``mentor_<reason>``): :meth:`screen_observation`'s reasons, and a step that does not go
+        forward (``repeated_step``, ``backwards_step``)."""
         if self.sensor is None:
             raise ValueError("the learner has no sensor: feed states with observe_mentor")
-        if observation is not None:
-            self.sensor.likelihood(observation)      # a bad observation fails here, not in fit
+        reason = self.screen_observation(step, observation)
+        last = self.observations.last_step
+        if reason is None and last is not None and step <= last:
+            reason = "repeated_step" if step == last else "backwards_step"
+        if reason is not None:
+            self.rejected[f"mentor_{reason}"] += 1
+            return Admission(reason)
         self.observations.add(step, observation, episode_start)
+        return Admission()
+
+    def screen_observation(self, step: int, observation) -> str | None:
+        """Why a mentor observation must be rejected whatever comes next: a negative step, one
+        beyond the horizon (``step_jump``: more than max_step_jump ahead of the last frame, or
+        of 0 before the first) or an observation the sensor cannot have made
+        (``bad_observation``); None if it may be taken."""
+        if step < 0:
+            return "negative_step"
+        if step - (self.observations.last_step or 0) > self.max_step_jump:
+            return "step_jump"
+        if observation is not None:
+            try:
+                self.sensor.likelihood(observation)  # a bad observation fails here, not in fit
+            except (ValueError, TypeError):
+                return "bad_observation"
+        return None
+
+    @property
+    def mentor_last_step(self) -> int | None:
+        """The mentor stream's last step taken (its last frame's, with a sensor)."""
+        return self.mentor_stream.last_step if self.sensor is None else \
+            self.observations.last_step
 
     def observe_mentor(self, step: int, state: int, episode_start: bool = False) -> Admission:
         """Feed one mentor state; the admission says whether it was taken and whether it
@@ -346,17 +378,16 @@ class ImitationLearner:
         and its EM options (``em.<name>``)."""
         return {"n_states": self.n_states, "n_actions": self.n_actions,
                 "factored": self.factoring is not None,
-                **{f"em.{name}": value for name, value in self.em_options.items()}}
+                **{f"em.{name}": value for name, value in self.em_options.items()},
+                **({} if self.sensor is None else _sensor_settings(self.sensor))}
 
     def to_state(self) -> LearnerState:
-        """Everything the learner knows, as copies (a learner with a sensor: not yet, its
-        observations have no place in the state)."""
-        if self.sensor is not None:
-            raise ValueError("the state of a learner with a sensor is not supported yet")
+        """Everything the learner knows, as copies."""
         return LearnerState(self.settings, self.factoring, self.stats.to_arrays(),
                             self.mentor_stream.to_state(), self.observer_stream.to_state(),
                             dict(self.rejected), self.fits, self.rng.bit_generator.state,
-                            self.model.to_state())
+                            self.model.to_state(),
+                            None if self.sensor is None else self.observations.copy())
 
     def load_state(self, state: LearnerState) -> None:
         """Continue from ``state``, the :meth:`to_state` of a learner with the same settings.
@@ -387,6 +418,7 @@ class ImitationLearner:
             raise ValueError("rejection counters must be non-negative integers")
         if not isinstance(state.fits, int) or state.fits < 0:
             raise ValueError("the fit count must be a non-negative integer")
+        observations = self._checked_observations(state.observations)
         self.stats = stats
         self.mentor_stream, self.observer_stream = streams
         self.rng.bit_generator.state = state.rng
@@ -394,6 +426,30 @@ class ImitationLearner:
         self.rejected.clear()
         self.rejected.update(state.rejected)
         self.fits = state.fits
+        if observations is not None:
+            self.observations = observations
+
+    def _checked_observations(self, observations) -> MentorObservations | None:
+        """A copy of a state's mentor observations, checked as :meth:`observe_mentor_observation`
+        checks each (None for a learner without a sensor, which must have none)."""
+        if self.sensor is None:
+            if observations is not None:
+                raise ValueError("mentor observations for a learner without a sensor")
+            return None
+        if not isinstance(observations, MentorObservations):
+            raise ValueError("a learner with a sensor needs its mentor observations")
+        last, frames = observations.last_step, observations.n_frames
+        if (last is None) != (frames == 0) or any(not s for s in observations.segments) or \
+                (last is not None and not (isinstance(last, int) and frames - 1 <= last)):
+            raise ValueError("the mentor observations' steps are inconsistent")
+        for observation in observations.frames():
+            if observation is not None:
+                try:
+                    self.sensor.likelihood(observation)
+                except (ValueError, TypeError) as exc:
+                    raise ValueError(f"a mentor observation the sensor cannot make: {exc}") \
+                        from None
+        return observations.copy()
 
     def check_settings(self, saved: dict) -> None:
         """A ValueError naming what differs unless ``saved`` are this learner's
@@ -441,6 +497,14 @@ class FitJob:
         if self.observations is None:
             return Fitted(self.estimator.fit(self.stats), self.stats)
         return Fitted(self.estimator.fit(self.stats, self.observations), self.stats)
+
+
+def _sensor_settings(sensor: Sensor) -> dict:
+    """The sensor a learner was built with, as plain values (a checkpoint resumes only with
+    it)."""
+    core = getattr(sensor, "inner", None) or sensor
+    return {"sensor.model": type(core).__name__, "sensor.noise": float(sensor.noise),
+            "sensor.dropout": float(getattr(sensor, "delta", 0.0))}
 
 
 def _check_estimate(model: ImitationEM) -> None:

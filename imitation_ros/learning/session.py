@@ -20,11 +20,13 @@ from __future__ import annotations
 
 import copy
 from dataclasses import asdict, replace
+from typing import NamedTuple
 
 import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.domain.sensor import Sensor, frame_observation
 from imitation_ros.learning.checkpoint import restore_checkpoint
 from imitation_ros.learning.em import DynamicsEstimate
 from imitation_ros.learning.evaluation import Evaluation
@@ -36,8 +38,15 @@ from imitation_ros.learning.learner import (
     LearnerState,
 )
 from imitation_ros.learning.reward_informed import RewardInformedPlanner
-from imitation_ros.messages import Experience, MentorState
+from imitation_ros.messages import Experience, MentorState, ObservationFrame
 from imitation_ros.seeding import component_rng
+
+
+class MentorObservation(NamedTuple):
+    """A mentor/observation frame as the learner's sensor reads it (None: not detected)."""
+
+    step: int
+    observation: object
 
 
 class LearnerSession:
@@ -45,7 +54,9 @@ class LearnerSession:
                  seed: int, run: int, refit_every: int, mode: str, em_options: dict,
                  evaluation: Evaluation | None = None,
                  max_step_jump: int = settings.default("max_step_jump"),
-                 planner: RewardInformedPlanner | None = None):
+                 planner: RewardInformedPlanner | None = None, sensor: Sensor | None = None):
+        """``sensor``: the mentor is seen through it (frames, :meth:`mentor_frame`) and every
+        refit is the forward-backward EM; None: its states arrive (:meth:`mentor`)."""
         if refit_every < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
         if planner is not None and planner.rewards.shape != (n_states, n_actions):
@@ -54,7 +65,8 @@ class LearnerSession:
                              f"{n_states} x {n_actions}")
         self.learner = ImitationLearner(n_states, n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
-                                        max_step_jump=max_step_jump, **em_options)
+                                        max_step_jump=max_step_jump, sensor=sensor,
+                                        **em_options)
         self.refit_every, self.sync = refit_every, mode == "sync"
         self.evaluation, self.planner = evaluation, planner
         self._plan: tuple[int, np.ndarray] | None = None
@@ -86,6 +98,21 @@ class LearnerSession:
             # a restarted mentor counts from its new step
             self.target = (msg.step // self.refit_every + 1) * self.refit_every
 
+    def mentor_frame(self, frame: ObservationFrame) -> None:
+        """One mentor/observation frame (a learner with a sensor): read by the sensor (one it
+        cannot have made is rejected, ``bad_observation``), then held or taken as
+        :meth:`mentor` takes a state."""
+        try:
+            observation = frame_observation(self.learner.sensor, frame)
+        except ValueError:
+            self.reject("mentor", "bad_observation")
+            return
+        self.mentor_observation(MentorObservation(frame.step, observation))
+
+    def mentor_observation(self, msg: MentorObservation) -> None:
+        if not self._hold("mentor", msg):
+            self.learner.observe_mentor_observation(msg.step, msg.observation)
+
     def experience(self, msg: Experience) -> None:
         if self._hold("observer", msg, msg.action):
             return
@@ -99,8 +126,12 @@ class LearnerSession:
         message the learner must reject whatever comes next (wrong by itself, beyond the horizon)
         is rejected at once instead, and so is one beyond max_step_jump held ones
         (``held_full``)."""
-        if not self.sync or msg.step <= self.target or \
-                self.learner.screen(who, msg.step, msg.state, action, msg.episode_start):
+        if not self.sync or msg.step <= self.target:
+            return False
+        if isinstance(msg, MentorObservation):
+            if self.learner.screen_observation(msg.step, msg.observation):
+                return False
+        elif self.learner.screen(who, msg.step, msg.state, action, msg.episode_start):
             return False
         held, steps = self.held[who], self.held_steps[who]
         if len(held) >= self.learner.max_step_jump:
@@ -118,18 +149,18 @@ class LearnerSession:
         if self.sync:
             self.target = (self.learner.fits + 1) * self.refit_every
         else:
-            last = self.learner.mentor_stream.last_step or 0
+            last = self.learner.mentor_last_step or 0
             self.target = (last // self.refit_every + 1) * self.refit_every
 
     # -- fitting -------------------------------------------------------------------------------
-    def _reached(self, who: str, stream) -> bool:
-        return self.held_in_a_row[who] or (stream.last_step is not None and
-                                           stream.last_step >= self.target)
+    def _reached(self, who: str, last_step: int | None) -> bool:
+        return self.held_in_a_row[who] or (last_step is not None and last_step >= self.target)
 
     def fit_due(self) -> bool:
-        if not self._reached("mentor", self.learner.mentor_stream):
+        if not self._reached("mentor", self.learner.mentor_last_step):
             return False
-        return not self.sync or self._reached("observer", self.learner.observer_stream)
+        return not self.sync or self._reached("observer",
+                                              self.learner.observer_stream.last_step)
 
     def fit(self) -> dict:
         """Refit now; return the fit's diagnostic values. Then release held messages."""
@@ -144,7 +175,7 @@ class LearnerSession:
         ``keep_state``: keep the learner's state as of now too, so that the fit's
         :meth:`PendingFit.learner_state` is what the learner was just after it (a checkpoint)."""
         learner = self.learner
-        T = self.target if self.sync else learner.mentor_stream.last_step
+        T = self.target if self.sync else learner.mentor_last_step
         job = learner.start_fit()
         self.unfinished += 1
         pending = PendingFit(job, self._intake_values(T, learner.fits + self.unfinished), T,
@@ -156,7 +187,8 @@ class LearnerSession:
         self.reward = self.mentor_reward = 0.0
         self.target = (T // self.refit_every + 1) * self.refit_every
         if self.sync:
-            for who, feed in (("mentor", self.mentor), ("observer", self.experience)):
+            mentor = self.mentor if learner.sensor is None else self.mentor_observation
+            for who, feed in (("mentor", mentor), ("observer", self.experience)):
                 held = self.held[who]
                 self.held[who] = [msg for msg in held if msg.step > self.target]
                 steps = self.held_steps[who] = {msg.step for msg in self.held[who]}
@@ -196,12 +228,15 @@ class LearnerSession:
         """The diagnostic values of what the streams brought so far."""
         learner = self.learner
         mentor, observer = learner.mentor_stream, learner.observer_stream
+        mentor_step = learner.mentor_last_step
+        frames = {} if learner.sensor is None else \
+            {"n_mentor_frames": learner.observations.n_frames}
         return {
             "fit": fit, "T": T,
-            "mentor_step": -1 if mentor.last_step is None else mentor.last_step,
+            "mentor_step": -1 if mentor_step is None else mentor_step,
             "observer_step": -1 if observer.last_step is None else observer.last_step,
             "n_mentor": learner.stats.n_mentor, "n_observer": learner.stats.n_observer,
-            "n_distinct": learner.stats.n_distinct,
+            "n_distinct": learner.stats.n_distinct, **frames,
             "mentor_gaps": mentor.gaps, "mentor_lost_steps": mentor.lost_steps,
             "observer_gaps": observer.gaps, "observer_lost_steps": observer.lost_steps,
             "mentor_episodes": mentor.episodes, "observer_episodes": observer.episodes,

@@ -12,8 +12,9 @@ import array
 from dataclasses import dataclass
 
 import numpy as np
+from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Point, PoseStamped
+from geometry_msgs.msg import Point, PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import OccupancyGrid
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import ColorRGBA, Float64MultiArray, Int64MultiArray, MultiArrayDimension
@@ -36,11 +37,13 @@ from imitation_ros.messages import (
     ContractError,
     Experience,
     MentorState,
+    ObservationFrame,
     decode_diagnostics,
     decode_dynamics,
     decode_experience,
     decode_map,
     decode_mentor_state,
+    decode_observation,
     decode_policy,
     decode_pose,
     format_value,
@@ -50,7 +53,8 @@ from imitation_ros.messages import (
 
 __all__ = ["CompactDynamics", "CompactPolicy", "ContractError", "Experience", "MentorState",
            "Topic", "TOPICS", "decode_diagnostics", "decode_dynamics", "decode_experience",
-           "decode_map", "decode_mentor_state", "decode_policy", "decode_pose",
+           "decode_map", "decode_mentor_state", "decode_observation", "decode_policy",
+           "decode_pose", "encode_observation",
            "encode_dense_dynamics", "encode_dense_policy", "encode_diagnostics",
            "encode_dynamics", "encode_experience", "encode_map", "encode_mentor_state",
            "encode_policy", "encode_policy_markers", "encode_pose", "parse_value"]
@@ -88,6 +92,8 @@ class Topic:
 MAP = Topic(messages.MAP, OccupancyGrid, MAP_QOS)
 MENTOR_STATE = Topic(messages.MENTOR_STATE, Int64MultiArray, STREAM_QOS)
 MENTOR_POSE = Topic(messages.MENTOR_POSE, PoseStamped, POSE_QOS)
+#: A stream the learner learns from, as reliable as mentor/state.
+MENTOR_OBSERVATION = Topic(messages.MENTOR_OBSERVATION, PoseWithCovarianceStamped, STREAM_QOS)
 OBSERVER_EXPERIENCE = Topic(messages.OBSERVER_EXPERIENCE, Int64MultiArray, STREAM_QOS)
 OBSERVER_POSE = Topic(messages.OBSERVER_POSE, PoseStamped, POSE_QOS)
 POLICY = Topic(messages.POLICY, Float64MultiArray, ESTIMATE_QOS)
@@ -99,9 +105,9 @@ OBSERVER_DIAGNOSTICS = Topic(messages.OBSERVER_DIAGNOSTICS, DiagnosticArray, DIA
 POLICY_MARKERS = Topic(messages.POLICY_MARKERS, MarkerArray, MARKERS_QOS)
 
 #: Every topic of a run, by name (what a recorder records).
-TOPICS = {t.name: t for t in (MAP, MENTOR_STATE, MENTOR_POSE, OBSERVER_EXPERIENCE, OBSERVER_POSE,
-                              POLICY, DYNAMICS, DIAGNOSTICS, MENTOR_DIAGNOSTICS,
-                              OBSERVER_DIAGNOSTICS)}
+TOPICS = {t.name: t for t in (MAP, MENTOR_STATE, MENTOR_POSE, MENTOR_OBSERVATION,
+                              OBSERVER_EXPERIENCE, OBSERVER_POSE, POLICY, DYNAMICS, DIAGNOSTICS,
+                              MENTOR_DIAGNOSTICS, OBSERVER_DIAGNOSTICS)}
 
 
 def _dims(labels, sizes) -> list[MultiArrayDimension]:
@@ -197,6 +203,21 @@ def encode_pose(cell: tuple[int, int], n_rows: int, stamp=None) -> PoseStamped:
         msg.header.stamp = stamp
     msg.pose.position.x, msg.pose.position.y = messages.cell_centre(cell, n_rows)
     msg.pose.orientation.w = 1.0
+    return msg
+
+
+def encode_observation(frame: ObservationFrame, period: float) -> PoseWithCovarianceStamped:
+    """A mentor/observation frame as the contract lays it out (``messages.observation_fields``:
+    the stamp is the step clock, not the wall clock)."""
+    fields = messages.observation_fields(frame, period)
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = FRAME_ID
+    msg.header.stamp = Time(sec=fields["stamp_ns"] // 10 ** 9,
+                            nanosec=fields["stamp_ns"] % 10 ** 9)
+    position = msg.pose.pose.position
+    position.x, position.y, position.z = fields["x"], fields["y"], fields["z"]
+    msg.pose.pose.orientation.w = 1.0
+    msg.pose.covariance = array.array("d", fields["covariance"])
     return msg
 
 

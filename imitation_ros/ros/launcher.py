@@ -80,7 +80,10 @@ def launch(args) -> int:
     mdp = config.mdp()
     map_file = str(args.map_file.resolve()) if args.map_file else ""
     run_config = RunConfig(config, model=args.model, mode=args.mode, rate=args.rate,
-                           map_file=map_file)
+                           map_file=map_file, **{name: getattr(args, name) for name in
+                                                 settings.OBSERVATION_SETTINGS
+                                                 if hasattr(args, name)})
+    run_config.sensor()      # a noise the observation model does not take fails here
     ns = system.namespace(args.namespace)
     name = f"{args.mode}_{args.model}_seed{args.seed}_{datetime.now():%Y%m%d-%H%M%S}"
     # absolute: the recorder's working directory is not asked
@@ -215,7 +218,8 @@ def run_nodes(run_config: RunConfig, mdp: FlagWorldMDP, params_path: Path, bag: 
     clock = {"launched": time.perf_counter()}
     try:
         for name in system.NODES:
-            if (name == "recorder" and bag is None) or signals.received is not None:
+            if (name == "recorder" and bag is None) or signals.received is not None or \
+                    not system.runs(name, run_config.observation_model):
                 continue
             with open(logs / f"{name}.log", "w") as log:
                 remap = ("-r", f"__ns:={ns}") if ns else ()

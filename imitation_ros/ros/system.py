@@ -19,10 +19,14 @@ from imitation_ros.errors import UserError
 
 #: Start order; stopped in the reverse order (the recorder last, so the bag gets everything).
 NODES = settings.SYSTEM_NODES
+#: The node that runs only when the learner sees the mentor through a sensor
+#: (``observation_model`` not ``exact``), and its condition.
+TRACKER = settings.TRACKER
 #: Stop order: each group is stopped and waited for before the next.
-STOP_GROUPS = (settings.SIMULATORS, ("em_learner",), ("recorder",))
+STOP_GROUPS = ((*settings.SIMULATORS, TRACKER), ("em_learner",), ("recorder",))
 #: The settings a run is launched with (``imitation-ros launch`` flags, launch-file arguments).
-LAUNCH_ARGUMENTS = ("mode", "model", "seed", "t_max", "refit_every", "rate", "slip", "map_file")
+LAUNCH_ARGUMENTS = ("mode", "model", "seed", "t_max", "refit_every", "rate", "slip", "map_file",
+                    "observation_model", "observation_noise", "observation_dropout")
 #: The launch arguments that are no node's setting: name -> description (the flag's help).
 RUN_ARGUMENTS = {
     "bag": "bag directory the recorder creates (made absolute: the nodes' working directory "
@@ -38,9 +42,15 @@ LAUNCHED = {"exit_at_t_max": True}
 _NAMESPACE = re.compile(r"^/?([A-Za-z][A-Za-z0-9_]*(/[A-Za-z][A-Za-z0-9_]*)*)?$")
 
 
+def runs(node: str, observation_model: str) -> bool:
+    """Whether a run whose learner sees the mentor by ``observation_model`` starts ``node``."""
+    return node != TRACKER or observation_model != "exact"
+
+
 def listeners(node: str, recorder: bool, monitor: bool) -> int:
     """How many subscribers ``node`` waits for before its first message: the learner (for the
-    simulators' streams), the recorder, and a monitor (``imitation-ros launch`` runs one; the
+    simulators' and the tracker's streams; with a tracker, it is mentor_sim's listener in the
+    learner's place), the recorder, and a monitor (``imitation-ros launch`` runs one; the
     learner's diagnostics are for it)."""
     if node == "em_learner":
         return int(recorder) + int(monitor)

@@ -44,6 +44,10 @@ class MatchesAction(Recorded):
     """launch.events.matches_action(action)."""
 
 
+class NotEquals(Recorded):
+    """launch.conditions.LaunchConfigurationNotEquals(name, value)."""
+
+
 def by_kind(description, kind) -> list:
     return [a for a in description.args[0] if isinstance(a, kind)]
 
@@ -60,6 +64,7 @@ def launch_description(tmp_path, monkeypatch):
         "launch": {"LaunchDescription": Recorded},
         "launch.actions": {"DeclareLaunchArgument": Recorded, "EmitEvent": Recorded,
                            "RegisterEventHandler": Recorded},
+        "launch.conditions": {"LaunchConfigurationNotEquals": NotEquals},
         "launch.event_handlers": {"OnProcessExit": Recorded},
         "launch.events": {"Shutdown": Recorded, "matches_action": MatchesAction},
         "launch.events.process": {"SignalProcess": Recorded},
@@ -152,6 +157,13 @@ def test_launch_file_starts_the_launchers_nodes_with_its_parameters(launch_descr
         if executable == "recorder":
             expected["bag"] = LaunchConfiguration("bag")
         assert overrides == expected, executable
+        # the tracker runs where the launcher starts it: unless the observation model is exact
+        condition = node.kwargs.get("condition")
+        if executable == system.TRACKER:
+            assert condition.args == ("observation_model", "exact")
+            assert not system.runs(executable, "exact") and system.runs(executable, "pose")
+        else:
+            assert condition is None and system.runs(executable, "exact")
         # the launcher's parameters for the same node differ only by the monitor it runs
         launched = system.node_parameters(executable, recorder=True, monitor=True)
         assert {k: v for k, v in launched.items() if k != "min_subscribers"} == \

@@ -77,16 +77,3 @@ def test_noise_user_errors_are_one_line(tmp_path, args, words):
     assert done.returncode == 2
     assert words in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "o").exists()
-
-
-def test_a_learner_with_a_sensor_refuses_to_give_a_state_it_would_lose():
-    from imitation_ros.learning.learner import ImitationLearner
-    config = ProtocolConfig()
-    mdp = config.mdp()
-    learner = ImitationLearner(mdp.n_states, mdp.n_actions,
-                               sensor=make_sensor(mdp.grid, "cell", 0.1))
-    learner.observe_mentor_observation(0, 5, episode_start=True)
-    with pytest.raises(ValueError, match="sensor"):
-        learner.to_state()
-    with pytest.raises(ValueError):
-        learner.observe_mentor_observation(1, 10 ** 6)          # not an observation

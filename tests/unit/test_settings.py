@@ -27,7 +27,8 @@ def test_shipped_yaml_values_equal_the_table():
     assert list(config) == ["/**"]
     values = config["/**"]["ros__parameters"]
     split = settings.per_node_defaults()
-    assert split == {"min_subscribers": {"em_learner": 0, "mentor_sim": 1, "observer_agent": 1}}
+    assert split == {"min_subscribers": {"em_learner": 0, "mentor_tracker": 1, "mentor_sim": 1,
+                                         "observer_agent": 1}}
     for node in settings.SYSTEM_NODES:
         for setting in settings.for_node(node):
             if setting.name not in split:

@@ -1,5 +1,10 @@
 """em_learner: estimates (tau, pi^m) by EM from mentor/state and observer/experience.
 
+With ``observation_model`` other than ``exact`` it sees the mentor through a sensor instead: it
+reads mentor/observation (PoseWithCovarianceStamped frames in ``map``, from mentor_tracker or any
+tracker remapped in; the layout is in :mod:`imitation_ros.messages`) and every refit is the
+forward-backward EM of :mod:`imitation_ros.learning.observed`, through the same session.
+
 It knows only n_states, n_actions and, for the factored model, the factoring: from a JSON file
 (``factoring_file``, the output of ``LocationFactoring.to_dict``) or derived from ``map_file``
 (n_states too, when ``n_states`` is 0). The true world (``map_file``, ``slip``, ``gamma``) and the
@@ -55,6 +60,7 @@ from imitation_ros import messages
 from imitation_ros.config import em_settings, epsilon_schedule, plan_settings
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.mdp import LocationFactoring
+from imitation_ros.domain.sensor import make_sensor
 from imitation_ros.errors import UserError
 from imitation_ros.learning.checkpoint import save_checkpoint
 from imitation_ros.learning.evaluation import Evaluation
@@ -183,8 +189,9 @@ class EMLearner(Node):
         subscriptions and services. Stream messages are taken once it is active."""
         p = self.params
         mode = p.mode
+        observed = p.observation_model != "exact"
         mdp = self.world = world_mdp(p) if (p.evaluate or p.n_states <= 0 or
-                                            p.observer_policy == "plan" or
+                                            p.observer_policy == "plan" or observed or
                                             (p.model == "factored" and not p.factoring_file)) \
             else None
         n_states = p.n_states if p.n_states > 0 else mdp.n_states
@@ -192,10 +199,13 @@ class EMLearner(Node):
         evaluation = self._evaluation(n_states) if p.evaluate else None
         em_options = asdict(em_settings(p))
         try:
+            # the mentor seen through a sensor of the map (the one mentor_tracker simulates)
+            sensor = make_sensor(mdp.grid, p.observation_model, p.observation_noise,
+                                 p.observation_dropout) if observed else None
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
                                           p.refit_every, mode, em_options, evaluation,
                                           max_step_jump=p.max_step_jump,
-                                          planner=plan_settings(p).planner(mdp))
+                                          planner=plan_settings(p).planner(mdp), sensor=sensor)
         except ValueError as exc:
             raise UserError(str(exc)) from None
         self._restore_checkpoint()
@@ -208,11 +218,13 @@ class EMLearner(Node):
         self.policy_pub = self._publisher(contract.POLICY)
         self.dynamics_pub = self._publisher(contract.DYNAMICS)
         self.diagnostics_pub = self._publisher(contract.DIAGNOSTICS)
+        mentor = self._subscribe_observations() if observed else \
+            self._subscribe(RawStream(contract.MENTOR_STATE,
+                                      contract.encode_mentor_state(*TEMPLATE_VALUES[:3]),
+                                      contract.decode_mentor_state),
+                            "mentor", self.session.mentor)
         self.streams = {
-            "mentor": self._subscribe(RawStream(contract.MENTOR_STATE,
-                                                contract.encode_mentor_state(*TEMPLATE_VALUES[:3]),
-                                                contract.decode_mentor_state),
-                                      "mentor", self.session.mentor),
+            "mentor": mentor,
             "observer": self._subscribe(RawStream(contract.OBSERVER_EXPERIENCE,
                                                   contract.encode_experience(*TEMPLATE_VALUES),
                                                   contract.decode_experience),
@@ -329,15 +341,39 @@ class EMLearner(Node):
                                         guarded(self, on_message, self._count_internal_error),
                                         stream_qos(stream.topic), raw=True)
 
+    def _subscribe_observations(self):
+        """Subscribe to mentor/observation (any PoseWithCovarianceStamped in ``map``: a real
+        tracker remapped in too), deserialized, each frame fed to the session as
+        :meth:`_subscribe` feeds a state."""
+        topic, period = contract.MENTOR_OBSERVATION, self.params.observation_period
+
+        def on_message(msg) -> None:
+            if not self.active:
+                self.dropped_inactive += 1
+                return
+            try:
+                self.session.mentor_frame(contract.decode_observation(msg, period))
+            except contract.ContractError as exc:
+                self.session.reject("mentor", exc.kind)
+            self._fit_if_due()
+
+        on_message.__name__ = f"the {topic.name} callback"
+        return self.create_subscription(topic.msg_type, topic.name,
+                                        guarded(self, on_message, self._count_internal_error),
+                                        stream_qos(topic))
+
     def _health(self) -> NodeHealth:
         """The periodic status on /diagnostics: WARN when gaps, rejections or errors grew,
         ERROR when a stream stopped (its last step, held or rejected messages unchanged)."""
         learner, session = self.session.learner, self.session
 
         def stream(who: str) -> Stream:
-            tracker = getattr(learner, f"{who}_stream")
+            def last_step():
+                return learner.mentor_last_step if who == "mentor" else \
+                    learner.observer_stream.last_step
+
             return Stream(self.streams[who].topic_name, lambda: (
-                tracker.last_step, len(session.held[who]), sum(
+                last_step(), len(session.held[who]), sum(
                     n for kind, n in learner.rejected.items() if kind.startswith(f"{who}_"))))
 
         def counters() -> dict[str, int]:
@@ -541,7 +577,7 @@ class EMLearner(Node):
         elif self.params.mode == "sync":
             reason = ("sync mode: fits come at the end of each phase (an extra estimate would "
                       "release an extra phase of the simulators); free mode refits on request")
-        elif learner.mentor_stream.last_step is None:
+        elif learner.mentor_last_step is None:
             reason = "no mentor step yet"
         else:
             self._drain_fits()      # (fits in order)
