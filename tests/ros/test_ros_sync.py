@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from imitation_ros.config import ProtocolConfig, RunConfig
+from imitation_ros.experiments.noise import SensedRun
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.learning.evaluation import metrics_from_values
 from imitation_ros.ros.monitor import spin_until
@@ -16,17 +17,20 @@ pytestmark = pytest.mark.ros
 T_MAX = 1000
 
 
-def comparable(metrics) -> dict:
-    """All metrics but the fit's wall time, NaN (no visited state yet) as None so it compares."""
+def comparable(metrics, unknown=()) -> dict:
+    """All metrics but the fit's wall time (and ``unknown``), NaN (no visited state yet) as None
+    so it compares."""
     values = asdict(metrics)
-    del values["fit_seconds"]
+    for name in ("fit_seconds", *unknown):
+        del values[name]
     return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in values.items()}
 
 
 def start_run(nodes, tmp_path, run: RunConfig):
     # (min_subscribers 1: the learner's first status waits for the monitor)
     params = params_file(tmp_path / "params.yaml", {**run.parameters(), "min_subscribers": 1})
-    for exe in ("em_learner", "mentor_sim", "observer_agent"):
+    tracker = ("mentor_tracker",) if run.observation_model != "exact" else ()
+    for exe in ("em_learner", *tracker, "mentor_sim", "observer_agent"):
         nodes.start(exe, node_command(exe, "--params-file", str(params)))
 
 
@@ -59,3 +63,38 @@ def test_sync_run_equals_batch_protocol(nodes, monitor, tmp_path, model, seed, p
     # the learner's final tau, published at shutdown, is the batch learner's
     assert spin_until(executor, lambda: node.dynamics is not None and np.array_equal(
         node.dynamics, batch.learner.model.tau_.dense()), timeout=10)
+
+
+#: The mentor seen through a sensor: (observation model, noise, dropout, model, seed).
+SENSED = [("pose", 0.5, 0.2, "factored", 6), ("cell", 0.1, 0.2, "unfactored", 7)]
+
+
+@pytest.mark.parametrize("observation,noise,dropout,model,seed", SENSED,
+                         ids=[f"{o}-{m}" for o, _, _, m, _ in SENSED])
+def test_sync_run_with_a_sensor_equals_the_sensed_batch_protocol(nodes, monitor, tmp_path,
+                                                                 observation, noise, dropout,
+                                                                 model, seed):
+    """mentor_tracker draws the sensor's stream as the batch protocol's sensed run does, its
+    frames (missed ones as not detected) reach the learner as the batch learner's observations,
+    and the fits are the batch fits exactly. (The mentor's reward is not known to a learner that
+    sees it through a sensor: not compared.)"""
+    node, executor = monitor
+    t_max = 600
+    config = ProtocolConfig(t_max=t_max, seed=seed)
+    run = RunConfig(config, model=model, mode="sync", observation_model=observation,
+                    observation_noise=noise, observation_dropout=dropout)
+    start_run(nodes, tmp_path, run)
+    finished = spin_until(executor, lambda: node.last_T >= t_max, timeout=90, alive=nodes.alive)
+    assert finished, f"the run did not reach T={t_max}:\n{nodes.describe()}"
+
+    batch = SensedRun(config, model, 0, run.sensor(), "aware")
+    expected = [comparable(m, ["mentor_reward"]) for m in batch.run_all()]
+    got = [comparable(metrics_from_values(v), ["mentor_reward"]) for v in node.fits]
+    assert got == expected
+    assert node.fits[-1]["n_mentor_frames"] == t_max + 1
+    assert spin_until(executor, lambda: node.policy is not None and
+                      np.array_equal(node.policy, batch.behaviour()), timeout=10)
+    codes = nodes.stop_all()
+    assert set(codes.values()) == {0}, nodes.describe()
+    for name in codes:
+        assert "Traceback" not in nodes.stderr(name)
