@@ -1,6 +1,7 @@
 """`imitation-ros learn BAG`: refit (tau, pi^m) offline from a recorded bag, without DDS.
 
-The mentor/state and observer/experience messages go, in log-time order, through the same
+The mentor/state (or, for a run whose learner saw the mentor through a sensor, mentor/observation)
+and observer/experience messages go, in log-time order, through the same
 :class:`~imitation_ros.learning.session.LearnerSession` the live em_learner runs, seeded from
 the run's settings in the bag (MCAP metadata record ``imitation_ros/run``), so it refits at the
 same points with the same random draws. When the bag holds the learner's diagnostics, the refit
@@ -35,6 +36,8 @@ from imitation_ros.bags.reader import BagError
 from imitation_ros.errors import UserError
 
 MENTOR, OBSERVER = messages.MENTOR_STATE, messages.OBSERVER_EXPERIENCE
+#: The mentor's stream of a run whose learner saw it through a sensor.
+MENTOR_OBSERVATION = messages.MENTOR_OBSERVATION
 POLICY, DYNAMICS, DIAGNOSTICS = messages.POLICY, messages.DYNAMICS, messages.DIAGNOSTICS
 #: The most bytes of CDR a mentor/state or observer/experience message can take (three or four
 #: int64 and a label: about 100).
@@ -152,17 +155,22 @@ def refit(reader, config, namespace: str = "", live: bool = True,
     and is compared with it; ``evaluate``: report errors against the world ``config`` knows."""
     from imitation_ros.learning.session import LearnerSession
 
+    sensed = config.observation_model != "exact"
+    mentor_topic = MENTOR_OBSERVATION if sensed else MENTOR
     topics = {kind: find_topic(reader, name, namespace)
-              for kind, name in (("mentor", MENTOR), ("observer", OBSERVER),
+              for kind, name in (("mentor", mentor_topic), ("observer", OBSERVER),
                                  ("policy", POLICY), ("dynamics", DYNAMICS),
                                  ("diagnostics", DIAGNOSTICS))}
     if topics["mentor"] is None:
-        raise UserError(f"{reader.path}: no {MENTOR} topic (it has "
+        raise UserError(f"{reader.path}: no {mentor_topic} topic (it has "
                         f"{', '.join(sorted(reader.topics)) or 'no topics'})")
     session = LearnerSession(**session_settings(config, evaluate))
     recorded = recorded_outputs(reader, topics, session) if live else {}
     last_fit = recorded["fits"][-1]["fit"] if recorded.get("fits") else None
-    streams = {topics["mentor"]: ("mentor", messages.decode_mentor_state, session.mentor)}
+    streams = {topics["mentor"]: (
+        ("mentor", partial(messages.decode_observation, period=config.observation_period),
+         session.mentor_frame) if sensed else
+        ("mentor", messages.decode_mentor_state, session.mentor))}
     if topics["observer"] is not None:
         streams[topics["observer"]] = ("observer", messages.decode_experience,
                                        session.experience)
@@ -207,7 +215,7 @@ def session_settings(config, evaluate: bool = True) -> dict:
                 factoring=mdp.factoring() if config.model == "factored" else None,
                 seed=protocol.seed, run=config.run, refit_every=protocol.step, mode=config.mode,
                 em_options=asdict(protocol.em), evaluation=evaluation,
-                planner=protocol.plan.planner(mdp))
+                planner=protocol.plan.planner(mdp), sensor=config.sensor())
 
 
 def contract_value(message, cdr, decode, max_bytes: int):

@@ -46,11 +46,41 @@ def test_launch_sync_leaves_bag_config_and_figure(tmp_path):
     assert f"tau error {final.tau_error:.3f}" in proc.stdout
 
 
+def test_launch_with_a_sensor_records_its_frames_and_learn_equals_the_live_learner(tmp_path):
+    """`imitation-ros launch --observation pose --noise S --dropout D`: mentor_tracker between
+    the mentor and the learner; the bag holds every frame (missed ones as not detected) and the
+    run's sensor settings, `learn` on it refits to the live learner's estimates exactly, and the
+    final numbers are the sensed batch protocol's."""
+    from imitation_ros.experiments.noise import SensedRun
+
+    bag = tmp_path / "bags" / "noisy"
+    proc = subprocess.run([*CLI, "--t-max", "400", "--model", "factored", "--seed", "5",
+                           "--observation", "pose", "--noise", "0.5", "--dropout", "0.2",
+                           "--bag", str(bag)], capture_output=True, text=True, timeout=240,
+                          cwd=tmp_path)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    run = RunConfig.from_json((bag / RUN_FILE).read_text())
+    assert (run.observation_model, run.observation_noise, run.observation_dropout) == \
+        ("pose", 0.5, 0.2)
+    reader = BagReader(bag)
+    assert reader.topics["/mentor/observation"].message_count == 401
+    assert reader.topics["/mentor/observation"].msgtype == \
+        "geometry_msgs/msg/PoseWithCovarianceStamped"
+    learn = subprocess.run([sys.executable, "-m", "imitation_ros.cli.main", "learn", str(bag),
+                            "--model", "factored"], capture_output=True, text=True, timeout=120)
+    assert learn.returncode == 0, learn.stderr
+    assert "equals the live learner's final fit" in learn.stdout, learn.stdout
+    final = SensedRun(run.protocol, "factored", 0, run.sensor(), "aware").run_all()[-1]
+    assert f"pi error {final.pi_error:.3f}" in proc.stdout
+    assert f"tau error {final.tau_error:.3f}" in proc.stdout
+
+
 @pytest.mark.parametrize("args,message", [
     (["--map", "/nonexistent.map"], "cannot read the map file"),
     (["--t-max", "300"], "must be a multiple of step"),
     (["--mode", "free", "--rate", "0"], "--rate: rate must be in [0.01, 1e+06], got 0.0"),
     (["--namespace", "1run"], "namespace '1run': expected names of letters"),
+    (["--observation", "cell", "--noise", "2"], "rho must be in [0, 1], got 2.0"),
 ])
 def test_launch_bad_arguments(tmp_path, args, message):
     proc = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60,
@@ -75,7 +105,8 @@ def test_the_launch_files_stop_at_t_max_over_dds(tmp_path, nodes, mode):
     params_path = tmp_path / "params.yaml"
     params_path.write_text(yaml.safe_dump(blocks))
     for node in system.NODES:
-        nodes.start(node, node_command(node, "--params-file", str(params_path)))
+        if system.runs(node, run.observation_model):
+            nodes.start(node, node_command(node, "--params-file", str(params_path)))
     for simulator in SIMULATORS:       # by themselves
         assert nodes.procs[simulator].wait(120) == 0, nodes.describe()
     assert nodes.stop("em_learner") == 0, nodes.describe()
