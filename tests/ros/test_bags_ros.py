@@ -229,3 +229,84 @@ def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, moni
     assert spin_until(executor, lambda: node.policy is not None and
                       np.array_equal(node.policy, pi_hat), 10)
     assert nodes.stop("em_learner") == 0
+
+
+def recorded_sensed_bag(path, run_config: RunConfig):
+    """The sensed batch protocol (the mentor through ``run_config``'s sensor), its learner's
+    input recorded as the nodes publish it: mentor/observation frames (missed ones as not
+    detected) and observer/experience; returns the run."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from imitation_ros.domain.sensor import observation_frame
+    from imitation_ros.experiments.noise import SensedRun
+
+    config, sensor = run_config.protocol, run_config.sensor()
+    streams = []
+
+    class Recorded(SensedRun):
+        def observe_mentor(self, t, state, episode_start=False):
+            learner = self.learner
+            take = learner.observe_mentor_observation
+
+            def observed(step, observation, start=False):
+                frame = observation_frame(sensor, step, observation)
+                streams.append(("/mentor/observation", contract.encode_observation(
+                    frame, run_config.observation_period)))
+                return take(step, observation, start)
+
+            learner.observe_mentor_observation = observed
+            super().observe_mentor(t, state, episode_start)
+            learner.observe_mentor_observation = take
+
+    run = Recorded(config, run_config.model, 0, sensor, "aware")
+    observe_observer = run.learner.observe_observer
+
+    def observer(step, state, action, episode_start=False):
+        streams.append(("/observer/experience",
+                        contract.encode_experience(step, episode_start, state, action)))
+        return observe_observer(step, state, action, episode_start)
+
+    streams.append(("/observer/experience",
+                    contract.encode_experience(0, True, run.observer_env.state, -1)))
+    run.learner.observe_observer = observer
+    run.run_all()
+    with BagWriter(path) as writer:
+        writer.add_metadata(METADATA_RECORD, {"config": run_config.to_json()})
+        writer.add_topic("/mentor/observation", type_name_of(PoseWithCovarianceStamped),
+                         [contract.STREAM_QOS])
+        writer.add_topic("/observer/experience", type_name_of(Int64MultiArray),
+                         [contract.STREAM_QOS])
+        for i, (topic, msg) in enumerate(streams):
+            writer.write(topic, serialize_message(msg), log_time=1000 * (i + 1))
+    return run
+
+
+def test_a_bag_of_sensor_frames_is_learned_and_replayed_as_the_live_learner_saw_it(
+        nodes, monitor, tmp_path):
+    """A bag of mentor/observation frames: `learn` equals the sensed batch learner fed directly,
+    and a replay into a live em_learner with the run's sensor settings equals `learn`."""
+    run_config = RunConfig(ProtocolConfig(t_max=300, step=100, seed=8), model="factored",
+                           observation_model="cell", observation_noise=0.2,
+                           observation_dropout=0.3)
+    path = tmp_path / "bag"
+    run = recorded_sensed_bag(path, run_config)
+    expected = refit(BagReader(path), run_config)
+    assert expected["fits"] == run.learner.fits == 3
+    np.testing.assert_array_equal(np.array(expected["pi_hat"]), run.learner.pi_hat)
+    assert expected["fit_report"]["n_mentor_frames"] == 301
+
+    node, executor = monitor
+    params = params_file(tmp_path / "params.yaml", run_config.parameters())
+    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params),
+                                           "-p", "min_subscribers:=1"))
+    assert spin_until(executor, lambda: node.fits, 30, nodes.alive), nodes.describe()
+    nodes.start("replayer", node_command("replayer", "-p", f"bag:={path}", "-p", "rate:=0.0",
+                                         "-p", "min_subscribers:=1"))
+    assert spin_until(executor, lambda: node.last_T >= 300, 60,
+                      lambda: nodes.procs["em_learner"].poll() is None), nodes.describe()
+    live = node.fits[-1]
+    assert live["fit"] == 3 and live["rejected"] == 0
+    assert live["log_likelihood"] == expected["fit_report"]["log_likelihood"]
+    assert spin_until(executor, lambda: node.policy is not None and
+                      np.array_equal(node.policy, np.array(expected["pi_hat"])), 10)
+    assert nodes.stop("em_learner") == 0
