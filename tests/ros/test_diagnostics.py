@@ -110,3 +110,44 @@ def test_every_node_reports_and_a_sync_simulator_errors_when_the_policy_stops(ro
         assert status["t"] == 200
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
     assert {hardware for _, _, hardware in statuses.seen} == {socket.gethostname()}
+
+
+def test_the_tracker_relays_the_sensors_frames_and_reports_like_every_node(ros, nodes):
+    """mentor_tracker over DDS: one frame per mentor step, each what the core's sensor draws
+    from the run's sensor stream (missed ones not detected); a repeated step is not sampled
+    again but counted (WARN), and a mentor that falls silent is reported stopped (ERROR)."""
+    from imitation_ros.config import ProtocolConfig
+    from imitation_ros.domain.sensor import make_sensor, observation_frame
+    from imitation_ros.seeding import component_rng
+
+    node, executor, statuses = ros
+    frames = []
+    topic = contract.MENTOR_OBSERVATION
+    node.create_subscription(topic.msg_type, topic.name,
+                             lambda msg: frames.append(contract.decode_observation(msg, 0.5)),
+                             topic.qos)
+    nodes.start("mentor_tracker", node_command(
+        "mentor_tracker", "-r", "__ns:=/d", "-p", "observation_model:=pose",
+        "-p", "observation_noise:=0.4", "-p", "observation_dropout:=0.3", "-p", "seed:=9",
+        "-p", "observation_period:=0.5", "-p", "stale_after:=2.0"))
+    tracker = "/d/mentor_tracker: tracker"
+    statuses.wait_for(executor, tracker, nodes.alive, OK)
+    mentor = node.create_publisher(contract.MENTOR_STATE.msg_type, contract.MENTOR_STATE.name,
+                                   contract.MENTOR_STATE.qos)
+    assert spin_until(executor, lambda: mentor.get_subscription_count() >= 1, 20, nodes.alive)
+    states = [(step * 7) % 264 for step in range(20)]
+    for step, state in enumerate(states):
+        mentor.publish(contract.encode_mentor_state(step, step == 0, state))
+    assert spin_until(executor, lambda: len(frames) >= 20, 20, nodes.alive), nodes.describe()
+    sensor = make_sensor(ProtocolConfig().grid(), "pose", 0.4, 0.3)
+    rng = component_rng(9, "sensor", 0)
+    expected = [observation_frame(sensor, step, sensor.sample(state, rng))
+                for step, state in enumerate(states)]
+    assert frames == expected and any(f.position is None for f in frames)
+    mentor.publish(contract.encode_mentor_state(19, False, 3))        # a resend: not sampled
+    warned = statuses.wait_for(executor, tracker, nodes.alive, WARN, "rejected +1")
+    assert warned["relayed"] == 20 and warned["missed"] == sum(f.position is None
+                                                              for f in frames)
+    statuses.wait_for(executor, tracker, nodes.alive, ERROR, "/d/mentor/state stopped")
+    assert len(frames) == 20
+    assert nodes.stop("mentor_tracker") == 0, nodes.describe()

@@ -30,7 +30,8 @@ if kind == "replayer":
 else:
     module = __import__(f"imitation_ros.ros.nodes.{kind}", fromlist=["main"])
     classes = {"mentor_sim": "MentorSim", "observer_agent": "ObserverAgent",
-               "em_learner": "EMLearner", "recorder": "Recorder", "visualizer": "Visualizer"}
+               "em_learner": "EMLearner", "recorder": "Recorder", "visualizer": "Visualizer",
+               "mentor_tracker": "MentorTracker"}
     node = getattr(module, classes[kind])()
 names = sorted(n for n in node._parameters
                if n not in ("use_sim_time", "start_type_description_service"))
