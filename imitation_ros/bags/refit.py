@@ -193,6 +193,8 @@ def refit(reader, config, namespace: str = "", live: bool = True,
         "pi_hat": learner.pi_hat.tolist(), "tau_hat": compact_dynamics_json(session.dynamics()),
         "counts": {"n_mentor": learner.stats.n_mentor, "n_observer": learner.stats.n_observer,
                    "n_distinct": learner.stats.n_distinct,
+                   **({} if learner.sensor is None else
+                      {"n_mentor_frames": learner.observations.n_frames}),
                    "rejected": dict(learner.rejected)},
         "fit_report": values,
     }
@@ -311,8 +313,10 @@ def compare(recorded: dict, values: dict, pi_hat: np.ndarray, tau_hat) -> dict:
 
 def describe(model: str, result: dict) -> str:
     report, counts = result["fit_report"], result["counts"]
+    mentor = f"{counts['n_mentor_frames']} mentor frames" if "n_mentor_frames" in counts else \
+        f"{counts['n_mentor']} mentor"
     lines = [f"{model}: {result['fits']} fits (seed {result['seed']}), "
-             f"{counts['n_mentor']} mentor and {counts['n_observer']} observer transitions, "
+             f"{mentor} and {counts['n_observer']} observer transitions, "
              f"log-likelihood {report['log_likelihood']:.3f}"]
     if "pi_error" in report:
         lines.append(f"  errors: pi {report['pi_error']:.4f}, tau {report['tau_error']:.4f}")

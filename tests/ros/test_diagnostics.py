@@ -114,8 +114,9 @@ def test_every_node_reports_and_a_sync_simulator_errors_when_the_policy_stops(ro
 
 def test_the_tracker_relays_the_sensors_frames_and_reports_like_every_node(ros, nodes):
     """mentor_tracker over DDS: one frame per mentor step, each what the core's sensor draws
-    from the run's sensor stream (missed ones not detected); a repeated step is not sampled
-    again but counted (WARN), and a mentor that falls silent is reported stopped (ERROR)."""
+    from the run's sensor stream (missed ones not detected); a repeated step (a resend) sends
+    its frame again unchanged, a step back is not sampled, both counted (WARN); a mentor that
+    falls silent is reported stopped (ERROR)."""
     from imitation_ros.config import ProtocolConfig
     from imitation_ros.domain.sensor import make_sensor, observation_frame
     from imitation_ros.seeding import component_rng
@@ -144,10 +145,13 @@ def test_the_tracker_relays_the_sensors_frames_and_reports_like_every_node(ros, 
     expected = [observation_frame(sensor, step, sensor.sample(state, rng))
                 for step, state in enumerate(states)]
     assert frames == expected and any(f.position is None for f in frames)
-    mentor.publish(contract.encode_mentor_state(19, False, 3))        # a resend: not sampled
+    mentor.publish(contract.encode_mentor_state(19, False, 3))        # a resend: the same frame
+    assert spin_until(executor, lambda: len(frames) == 21, 20, nodes.alive), nodes.describe()
+    assert frames[20] == frames[19]
+    mentor.publish(contract.encode_mentor_state(4, False, 3))         # behind: not sampled
     warned = statuses.wait_for(executor, tracker, nodes.alive, WARN, "rejected +1")
-    assert warned["relayed"] == 20 and warned["missed"] == sum(f.position is None
-                                                              for f in frames)
+    assert warned["relayed"] == 21 and warned["resent"] == 1
+    assert warned["missed"] == sum(f.position is None for f in frames[:20])
     statuses.wait_for(executor, tracker, nodes.alive, ERROR, "/d/mentor/state stopped")
-    assert len(frames) == 20
+    assert len(frames) == 21
     assert nodes.stop("mentor_tracker") == 0, nodes.describe()

@@ -8,9 +8,11 @@ the run's ``sensor`` stream (``component_rng(seed, "sensor", run)``), as the bat
 sensed runs draw it. A missed frame is published as not detected, so the learner's chain keeps
 the step and a sync-mode phase completes.
 
-Each step is sampled once, in step order: a mentor/state that does not go forward (a sync-mode
-resend, a restarted mentor) is not sampled again but counted (``rejected``), as is one that
-breaks the contract. Frames wait in a queue until ``min_subscribers`` match mentor/observation
+Each step is sampled once, in step order. A repeat of the last step (a sync-mode simulator resends
+its phase's last message when the learner's answer is late, in case it was lost) sends that
+step's frame again, as drawn (``resent``: the lockstep's recovery goes through the tracker, and
+the learner ignores a frame it has, as ``repeated_step``); a step behind (a restarted mentor) is
+not sampled but counted (``rejected``), as is a message that breaks the contract. Frames wait in a queue until ``min_subscribers`` match mentor/observation
 (the learner, a recorder), so none misses the start. Its status on /diagnostics counts frames
 relayed and missed, and is ERROR once mentor/state has been silent ``stale_after`` seconds.
 """
@@ -49,6 +51,7 @@ class MentorTracker(Node):
             raise UserError(str(exc)) from None
         self.rng = component_rng(p.seed, "sensor", p.run)
         self.last_step: int | None = None
+        self.last_frame = None
         self.queue: collections.deque = collections.deque()
         self.counts = collections.Counter()
         self.rejection_log = LogThrottle(REJECTION_LOG_PERIOD)
@@ -68,7 +71,8 @@ class MentorTracker(Node):
                                                         "queued": len(self.queue),
                                                         "relayed": self.counts["relayed"],
                                                         "missed": self.counts["missed"]},
-            lambda: {"rejected": self.counts["rejected"], "internal_error": self.internal_errors},
+            lambda: {"rejected": self.counts["rejected"], "resent": self.counts["resent"],
+                     "internal_error": self.internal_errors},
             [Stream(self.subscription.topic_name, lambda: self.last_step)], p.stale_after)
         self.get_logger().info(f"{p.observation_model} sensor (noise {p.observation_noise:g}, "
                                f"dropout {p.observation_dropout:g}) on {grid.n_locations} cells")
@@ -83,14 +87,19 @@ class MentorTracker(Node):
             self._reject(f"a {contract.MENTOR_STATE.name} message ({exc.kind}): {exc}")
             return
         if self.last_step is not None and state.step <= self.last_step:
-            self._reject(f"step {state.step} after step {self.last_step} (not sampled again)")
-            return
-        self.last_step = state.step
-        observation = self.sensor.sample(state.state, self.rng)
-        self.counts["missed"] += observation is None
-        self.queue.append(contract.encode_observation(
-            observation_frame(self.sensor, state.step, observation),
-            self.params.observation_period))
+            if state.step < self.last_step:
+                self._reject(f"step {state.step} after step {self.last_step} (not sampled)")
+                return
+            self.counts["resent"] += 1
+            self.queue.append(self.last_frame)
+        else:
+            self.last_step = state.step
+            observation = self.sensor.sample(state.state, self.rng)
+            self.counts["missed"] += observation is None
+            self.last_frame = contract.encode_observation(
+                observation_frame(self.sensor, state.step, observation),
+                self.params.observation_period)
+            self.queue.append(self.last_frame)
         self._flush()
 
     def _flush(self) -> None:
