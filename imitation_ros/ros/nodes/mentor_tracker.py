@@ -12,9 +12,10 @@ Each step is sampled once, in step order. A repeat of the last step (a sync-mode
 its phase's last message when the learner's answer is late, in case it was lost) sends that
 step's frame again, as drawn (``resent``: the lockstep's recovery goes through the tracker, and
 the learner ignores a frame it has, as ``repeated_step``); a step behind (a restarted mentor) is
-not sampled but counted (``rejected``), as is a message that breaks the contract. Frames wait in a queue until ``min_subscribers`` match mentor/observation
-(the learner, a recorder), so none misses the start. Its status on /diagnostics counts frames
-relayed and missed, and is ERROR once mentor/state has been silent ``stale_after`` seconds.
+not sampled but counted (``rejected``), as is a message that breaks the contract. Frames wait in
+a queue until ``min_subscribers`` match mentor/observation (the learner, a recorder), so none
+misses the start. Its status on /diagnostics counts frames relayed, missed and resent, and is
+ERROR once mentor/state has been silent ``stale_after`` seconds.
 """
 
 from __future__ import annotations
