@@ -203,6 +203,21 @@ def test_learn_reports_a_bad_bag_in_one_line(tmp_path, capsys):
     assert "no bag at" in capsys.readouterr().err
 
 
+def replay_into_a_learner(nodes, monitor, tmp_path, run_config: RunConfig, bag) -> None:
+    """Start an em_learner with the run's settings, then a replayer of ``bag``; wait until the
+    learner has fitted at t_max."""
+    node, executor = monitor
+    params = params_file(tmp_path / "params.yaml", run_config.parameters())
+    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params),
+                                           "-p", "min_subscribers:=1"))
+    # the learner's first estimate (before any data) tells us it is up
+    assert spin_until(executor, lambda: node.fits, 30, nodes.alive), nodes.describe()
+    nodes.start("replayer", node_command("replayer", "-p", f"bag:={bag}", "-p", "rate:=0.0",
+                                         "-p", "min_subscribers:=1"))
+    assert spin_until(executor, lambda: node.last_T >= run_config.protocol.t_max, 60,
+                      lambda: nodes.procs["em_learner"].poll() is None), nodes.describe()
+
+
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, monitor, tmp_path,
                                                        storage):
@@ -211,16 +226,8 @@ def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, moni
     path = recorded if storage == "mcap" else rosbags_convert(recorded, tmp_path / "sqlite3")
     node, executor = monitor
     run_config = RunConfig(config, model="factored")
-    params = params_file(tmp_path / "params.yaml", run_config.parameters())
-    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params),
-                                           "-p", "min_subscribers:=1"))
-    # the learner's first estimate (before any data) tells us it is up
-    assert spin_until(executor, lambda: node.fits, 30, nodes.alive), nodes.describe()
-    nodes.start("replayer", node_command("replayer", "-p", f"bag:={path}", "-p", "rate:=0.0",
-                                         "-p", "min_subscribers:=1"))
     expected = refit(BagReader(recorded), run_config)
-    assert spin_until(executor, lambda: node.last_T >= config.t_max, 60,
-                      lambda: nodes.procs["em_learner"].poll() is None), nodes.describe()
+    replay_into_a_learner(nodes, monitor, tmp_path, run_config, path)
     live = node.fits[-1]
     assert live["fit"] == expected["fits"] and live["mentor_gaps"] == 0
     assert live["log_likelihood"] == expected["fit_report"]["log_likelihood"]
@@ -296,14 +303,7 @@ def test_a_bag_of_sensor_frames_is_learned_and_replayed_as_the_live_learner_saw_
     assert expected["fit_report"]["n_mentor_frames"] == 301
 
     node, executor = monitor
-    params = params_file(tmp_path / "params.yaml", run_config.parameters())
-    nodes.start("em_learner", node_command("em_learner", "--params-file", str(params),
-                                           "-p", "min_subscribers:=1"))
-    assert spin_until(executor, lambda: node.fits, 30, nodes.alive), nodes.describe()
-    nodes.start("replayer", node_command("replayer", "-p", f"bag:={path}", "-p", "rate:=0.0",
-                                         "-p", "min_subscribers:=1"))
-    assert spin_until(executor, lambda: node.last_T >= 300, 60,
-                      lambda: nodes.procs["em_learner"].poll() is None), nodes.describe()
+    replay_into_a_learner(nodes, monitor, tmp_path, run_config, path)
     live = node.fits[-1]
     assert live["fit"] == 3 and live["rejected"] == 0
     assert live["log_likelihood"] == expected["fit_report"]["log_likelihood"]
