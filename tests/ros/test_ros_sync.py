@@ -9,7 +9,9 @@ import pytest
 from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.noise import SensedRun
 from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.learning.checkpoint import restore_checkpoint
 from imitation_ros.learning.evaluation import metrics_from_values
+from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.ros.monitor import spin_until
 from support.ros_support import node_command, params_file
 
@@ -26,9 +28,10 @@ def comparable(metrics, unknown=()) -> dict:
     return {k: None if isinstance(v, float) and math.isnan(v) else v for k, v in values.items()}
 
 
-def start_run(nodes, tmp_path, run: RunConfig):
+def start_run(nodes, tmp_path, run: RunConfig, **extra):
     # (min_subscribers 1: the learner's first status waits for the monitor)
-    params = params_file(tmp_path / "params.yaml", {**run.parameters(), "min_subscribers": 1})
+    params = params_file(tmp_path / "params.yaml", {**run.parameters(), "min_subscribers": 1,
+                                                    **extra})
     tracker = ("mentor_tracker",) if run.observation_model != "exact" else ()
     for exe in ("em_learner", *tracker, "mentor_sim", "observer_agent"):
         nodes.start(exe, node_command(exe, "--params-file", str(params)))
@@ -77,13 +80,15 @@ def test_sync_run_with_a_sensor_equals_the_sensed_batch_protocol(nodes, monitor,
     """mentor_tracker draws the sensor's stream as the batch protocol's sensed run does, its
     frames (missed ones as not detected) reach the learner as the batch learner's observations,
     and the fits are the batch fits exactly. (The mentor's reward is not known to a learner that
-    sees it through a sensor: not compared.)"""
+    sees it through a sensor: not compared.) The learner's checkpoint, written at shutdown,
+    holds the batch learner's observations and estimate."""
     node, executor = monitor
     t_max = 600
     config = ProtocolConfig(t_max=t_max, seed=seed)
     run = RunConfig(config, model=model, mode="sync", observation_model=observation,
                     observation_noise=noise, observation_dropout=dropout)
-    start_run(nodes, tmp_path, run)
+    checkpoint = tmp_path / "learner.npz"
+    start_run(nodes, tmp_path, run, checkpoint_path=str(checkpoint))
     finished = spin_until(executor, lambda: node.last_T >= t_max, timeout=90, alive=nodes.alive)
     assert finished, f"the run did not reach T={t_max}:\n{nodes.describe()}"
 
@@ -98,3 +103,11 @@ def test_sync_run_with_a_sensor_equals_the_sensed_batch_protocol(nodes, monitor,
     assert set(codes.values()) == {0}, nodes.describe()
     for name in codes:
         assert "Traceback" not in nodes.stderr(name)
+    restored = ImitationLearner(batch.mdp.n_states, batch.mdp.n_actions,
+                                factoring=batch.learner.factoring, rng=np.random.default_rng(),
+                                sensor=run.sensor(), **asdict(config.em))
+    restore_checkpoint(restored, checkpoint)
+    assert restored.fits == batch.learner.fits == t_max // config.step
+    assert restored.observations.n_frames == t_max + 1
+    assert np.array_equal(restored.pi_hat, batch.learner.pi_hat)
+    assert restored.rng.bit_generator.state == batch.learner.rng.bit_generator.state
