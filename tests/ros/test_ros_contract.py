@@ -36,6 +36,24 @@ def test_experience_round_trip(step, start, state, action):
     assert got == (step, start, state, -1 if start else action)
 
 
+finite = st.floats(-1e6, 1e6, allow_nan=False)
+
+
+@given(st.integers(0, 2 ** 30), st.booleans(), finite, finite, st.integers(0, 2 ** 10),
+       st.floats(1e-6, 1e6), st.sampled_from([1.0, 0.1, 1 / 30]))
+def test_observation_round_trip_through_cdr(step, detected, x, y, flags, variance, period):
+    """mentor/observation as the tracker sends it: a PoseWithCovarianceStamped, serialized and
+    back, decodes to the frame it was made from (not detected: +inf variances, NaN position)."""
+    step = min(step, int(2 ** 30 / period))
+    frame = messages.ObservationFrame(step, (x, y), (variance, 0.0, 0.0, variance),
+                                      float(flags)) if detected \
+        else messages.ObservationFrame(step, None)
+    msg = contract.encode_observation(frame, period)
+    back = deserialize_message(serialize_message(msg), contract.MENTOR_OBSERVATION.msg_type)
+    assert contract.decode_observation(back, period) == frame
+    assert back.header.frame_id == "map" and back.pose.pose.orientation.w == 1.0
+
+
 @given(arrays(np.float64, st.tuples(st.integers(1, 30), st.integers(1, 5)),
               elements=st.floats(0.01, 1)))
 def test_policy_round_trip_is_exact(weights):
