@@ -198,6 +198,9 @@ class RunConfig:
         """The sensor the learner sees the mentor through (None: exact states); a UserError for
         a noise the model does not take."""
         if self.observation_model == "exact":
+            if self.observation_noise or self.observation_dropout:
+                raise UserError("the exact observation model has no noise or dropout: choose "
+                                "cell, location or pose")
             return None
         try:
             return make_sensor(self.protocol.grid(), self.observation_model,
