@@ -155,3 +155,44 @@ def test_the_tracker_relays_the_sensors_frames_and_reports_like_every_node(ros, 
     statuses.wait_for(executor, tracker, nodes.alive, ERROR, "/d/mentor/state stopped")
     assert len(frames) == 21
     assert nodes.stop("mentor_tracker") == 0, nodes.describe()
+
+
+def test_a_learner_on_mentor_observation_counts_frames_it_cannot_use(ros, nodes):
+    """em_learner with a location sensor over DDS: frames of any tracker are read by frame, stamp
+    and position; another frame, a non-finite pose, a position in a wall and a step back are
+    rejected by kind, and the good frames (a not-detected one among them) make the fit."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from imitation_ros.domain.gridmap import flagworld
+    from imitation_ros.messages import ObservationFrame, cell_centre
+
+    node, executor, statuses = ros
+    nodes.start("em_learner", node_command(
+        "em_learner", "-r", "__ns:=/d", "-p", "mode:=free", "-p", "refit_every:=4",
+        "-p", "observation_model:=location", "-p", "observation_noise:=0.1"))
+    frames = node.create_publisher(PoseWithCovarianceStamped, contract.MENTOR_OBSERVATION.name,
+                                   contract.MENTOR_OBSERVATION.qos)
+    assert spin_until(executor, lambda: frames.get_subscription_count() >= 1, 20, nodes.alive)
+    grid = flagworld()
+    wall = tuple(int(v) for v in np.argwhere(grid.walls)[0])
+    cell = tuple(grid.cells[0])
+
+    def frame(step, at=cell, detected=True):
+        position = cell_centre(at, grid.shape[0]) if detected else None
+        return contract.encode_observation(ObservationFrame(step, position, (0.1, 0, 0, 0.1)),
+                                           1.0)
+
+    other = frame(2)
+    other.header.frame_id = "odom"
+    broken = frame(2)
+    broken.pose.pose.position.x = float("nan")
+    for msg in (frame(0), frame(1, detected=False), other, broken, frame(2, wall), frame(0),
+                frame(3), frame(4)):
+        frames.publish(msg)
+    fit = statuses.wait_for(executor, "/d/em_learner: fit", nodes.alive, text="fit 1")
+    # steps 0..4: step 1 not detected, step 2 (every frame of it rejected) missing
+    assert (fit["T"], fit["n_mentor_frames"], fit["rejected"]) == (4, 5, 4)
+    assert {key: fit[key] for key in fit if key.startswith("rejected_")} == {
+        "rejected_mentor_bad_layout": 1, "rejected_mentor_bad_value": 1,
+        "rejected_mentor_bad_observation": 1, "rejected_mentor_backwards_step": 1}
+    assert nodes.stop("em_learner") == 0, nodes.describe()
