@@ -20,7 +20,7 @@ from imitation_ros.errors import UserError
 #: Start order; stopped in the reverse order (the recorder last, so the bag gets everything).
 NODES = settings.SYSTEM_NODES
 #: The node that runs only when the learner sees the mentor through a sensor
-#: (``observation_model`` not ``exact``), and its condition.
+#: (``observation_model`` not ``exact``: :func:`runs`).
 TRACKER = settings.TRACKER
 #: Stop order: each group is stopped and waited for before the next.
 STOP_GROUPS = ((*settings.SIMULATORS, TRACKER), ("em_learner",), ("recorder",))
