@@ -299,7 +299,8 @@ def test_a_bag_of_sensor_frames_is_learned_and_replayed_as_the_live_learner_saw_
     run = recorded_sensed_bag(path, run_config)
     expected = refit(BagReader(path), run_config)
     assert expected["fits"] == run.learner.fits == 3
-    np.testing.assert_array_equal(np.array(expected["pi_hat"]), run.learner.pi_hat)
+    np.testing.assert_array_equal(policy_from_json(expected["pi_hat"]).dense(),
+                                  run.learner.pi_hat)
     assert expected["fit_report"]["n_mentor_frames"] == 301
 
     node, executor = monitor
@@ -308,5 +309,6 @@ def test_a_bag_of_sensor_frames_is_learned_and_replayed_as_the_live_learner_saw_
     assert live["fit"] == 3 and live["rejected"] == 0
     assert live["log_likelihood"] == expected["fit_report"]["log_likelihood"]
     assert spin_until(executor, lambda: node.policy is not None and
-                      np.array_equal(node.policy, np.array(expected["pi_hat"])), 10)
+                      np.array_equal(node.policy, policy_from_json(expected["pi_hat"]).dense()),
+                      10)
     assert nodes.stop("em_learner") == 0
