@@ -19,7 +19,7 @@ from imitation_ros.domain.gridmap import load_map
 from imitation_ros.experiments import tuned
 from imitation_ros.experiments.dispatch import Backend
 from imitation_ros.experiments.fig2b import PARAMIMIT
-from imitation_ros.experiments.protocol import ImitationRun
+from imitation_ros.experiments.protocol import ImitationRun, solved_world
 from imitation_ros.experiments.summary import mean_interval, write_outputs
 from imitation_ros.learning.em import ImitationEM
 from imitation_ros.learning.evaluation import (
@@ -102,8 +102,7 @@ def run_experiment(config: ProtocolConfig, models, runs: int, backend: Backend =
                    schedules: dict[str, EpsilonSchedule] | None = None) -> dict:
     """All runs of all models (each with its epsilon schedule in ``schedules``, else
     ``config``'s); returns the results.json content (without wall time)."""
-    mdp = config.mdp()
-    mentor = Mentor.solve(mdp, config.value_tol)
+    mdp, mentor = solved_world(config)
     schedules = {model: (schedules or {}).get(model, config.epsilon) for model in models}
     tasks = [(dataclasses.replace(config, epsilon=schedules[model]).to_dict(), model, r)
              for model in models for r in range(runs)]

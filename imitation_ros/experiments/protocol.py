@@ -9,6 +9,7 @@ numbers.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict
 
 import numpy as np
@@ -24,6 +25,19 @@ from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.seeding import component_rng
 
 
+def solved_world(config: ProtocolConfig) -> tuple[FlagWorldMDP, Mentor]:
+    """The config's MDP and its solved mentor, built once per process: on a large map solving the
+    mentor costs far more than a run (81 s at 10^6 states), and every run of a sweep that a
+    worker process takes shares its world. Neither is changed by a run."""
+    return _solved_world(config.map_text, config.slip, config.gamma, config.value_tol)
+
+
+@functools.lru_cache(maxsize=2)
+def _solved_world(map_text: str, slip: float, gamma: float, value_tol: float):
+    mdp = ProtocolConfig(map_text=map_text, slip=slip, gamma=gamma).mdp()
+    return mdp, Mentor.solve(mdp, value_tol)
+
+
 class ImitationRun:
     """One run of the protocol for one model. Call :meth:`phase` ``t_max / step`` times."""
 
@@ -32,6 +46,8 @@ class ImitationRun:
         if model not in MODELS:
             raise UserError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
         self.config, self.model_name, self.run = config, model, run
+        if mdp is None and mentor is None:
+            mdp, mentor = solved_world(config)
         self.mdp = mdp or config.mdp()
         self.mentor = mentor or Mentor.solve(self.mdp, config.value_tol)
         #: kept across the phases' evaluations (the LUs of the blocks whose policy stays)

@@ -1,5 +1,6 @@
 """The batch protocol and the fig2a command: reproducibility, outputs, user errors."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -9,6 +10,8 @@ import numpy as np
 import pytest
 
 from imitation_ros.config import ProtocolConfig
+from imitation_ros.control.exploration import EpsilonSchedule
+from imitation_ros.control.mentor import Mentor
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.seeding import component_rng
 
@@ -28,6 +31,21 @@ def test_same_seed_same_run_different_seed_different_run():
     np.testing.assert_equal(curves[0], curves[1])   # NaN-aware: no visited state at T = 0
     np.testing.assert_array_equal(a.learner.pi_hat, b.learner.pi_hat)
     assert not np.array_equal(a.learner.pi_hat, c.learner.pi_hat)
+
+
+def test_runs_of_one_world_share_its_solved_mentor_and_run_as_with_their_own():
+    config = ProtocolConfig(t_max=400)
+    other_epsilon = dataclasses.replace(config, seed=3, epsilon=EpsilonSchedule(0.5, 0.1))
+    shared = ImitationRun(config, "factored")
+    assert ImitationRun(other_epsilon, "unfactored").mentor is shared.mentor
+    assert ImitationRun(ProtocolConfig(t_max=400, slip=0.2), "factored").mentor is not \
+        shared.mentor
+    mdp = config.mdp()
+    own = ImitationRun(config, "factored", mdp=mdp, mentor=Mentor.solve(mdp, config.value_tol))
+    curves = [[dataclasses.replace(p, fit_seconds=0.0) for p in r.run_all()]
+              for r in (shared, own)]
+    np.testing.assert_equal([asdict(p) for p in curves[0]], [asdict(p) for p in curves[1]])
+    np.testing.assert_array_equal(shared.learner.pi_hat, own.learner.pi_hat)
 
 
 def test_components_draw_from_independent_streams():
