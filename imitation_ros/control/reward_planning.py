@@ -8,9 +8,14 @@ pi-hat^m(.|s)). The planning MDP is
 
     optimistic  = support and (not tried or not known):  a self-loop paying r_max
                   (worth r_max / (1 - gamma), the most any policy earns: R-max's device)
-    unknown     = not optimistic and not known:          a self-loop paying 0
-    known       = the rest:                              tau-hat(.|s, a) and R-hat(s, a)
+    unknown     = not optimistic, not known, not tried:  a self-loop paying 0
+    the rest    (known, or tried off the support):       tau-hat(.|s, a) and R-hat(s, a)
                   (R-hat = 0 where untried: off the mentor's support rewards are presumed absent)
+
+A pair off the support that the observer has tried is planned on what it saw there even when
+that is too little to count as known: a 0-paying self-loop would make every action of a state
+the mentor never shows worth 0 alike, and the observer, acting on pi-hat^m's guess there, could
+stay in it for good (a wall) once epsilon has decayed.
 
 and the observer acts on its optimal Q: argmax_a Q(s, a), ties broken towards pi-hat^m's greedy
 set and then uniformly. So the observer first walks the mentor's path and tries its actions (they
@@ -35,7 +40,7 @@ def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarr
     """The planning MDP of the module docstring from the learned successor lists
     (``next_states``/``probs`` [S, A, K]), the observed rewards and the three masks [S, A]."""
     optimistic = support & ~(tried & known)
-    looped = optimistic | ~known
+    looped = optimistic | ~(known | tried)
     n_states = rewards.shape[0]
     next_states = np.where(looped[:, :, None], np.arange(n_states)[:, None, None], next_states)
     first = np.zeros(probs.shape[2], dtype=bool)

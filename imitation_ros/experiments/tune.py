@@ -11,8 +11,10 @@ The protocol (docs/tuning.md):
   without replacement (random search; the draw is seeded by the tuning seed and the method's
   name, so adding a method changes no other method's draw);
 * every configuration runs Fig. 2b's protocol (the same phase lengths as the reported figure) for
-  ``runs`` runs on the tuning seed (default 1000; the figures report on seed 0, and
-  :func:`imitation_ros.experiments.tuned.check_reporting_seed` keeps the two apart);
+  ``runs`` runs (default 3) on the tuning seed (default 1000; the figures report on seed 0, and
+  :func:`imitation_ros.experiments.tuned.check_reporting_seed` keeps the two apart); run r draws
+  only from the streams of (tuning seed, r), so the runs are independent draws of the world, the
+  mentor and the learner, and one lucky or unlucky run cannot decide alone;
 * its score is the reported metric, the phase-2 average discounted reward per 200 steps, averaged
   over the runs; a method gets the configuration of highest score (ties: the earlier, so the
   default wins a tie).
@@ -53,7 +55,7 @@ from imitation_ros.seeding import component_rng
 #: The committed tuning's seed, budget (configurations per method) and runs per configuration.
 TUNING_SEED = 1000
 BUDGET = 5
-RUNS = 1
+RUNS = 3
 SEARCH = ("random search: the method's defaults, then budget - 1 distinct other points of its "
           "grid drawn uniformly without replacement")
 SCORE = "phase-2 average discounted reward per 200 steps (fig2b's metric), mean over the runs"

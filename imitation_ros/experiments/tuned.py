@@ -23,6 +23,9 @@ TUNED_FILE = Path(__file__).with_name("tuned.json")
 REPORTING_SEED = settings.default("seed")
 #: ``--tuned none``: every method with its built-in defaults.
 NO_TUNING = "none"
+#: The directory that holds the package (the repository's root in a checkout): recorded paths
+#: under it are relative to it, so a results.json means the same file on every clone.
+PACKAGE_ROOT = Path(__file__).resolve().parents[2]
 
 
 def load(path: Path | str | None) -> dict | None:
@@ -58,6 +61,15 @@ def check_reporting_seed(seed: int, tuning_seed: int) -> None:
                         "seed (or pass --tuned none)")
 
 
+def recorded_path(path: Path | str) -> str:
+    """``path`` as results.json records it: relative to :data:`PACKAGE_ROOT` (POSIX separators)
+    when the file lies under it, else as given (an absolute path given stays absolute)."""
+    try:
+        return Path(path).resolve().relative_to(PACKAGE_ROOT).as_posix()
+    except ValueError:
+        return str(path)
+
+
 def for_report(path: Path | str | None, seed: int) -> tuple[dict[str, dict], dict | None]:
     """(method -> chosen settings, what results.json records about the tuning) for an
     experiment reporting on ``seed``; refuses the tuning seed."""
@@ -65,9 +77,9 @@ def for_report(path: Path | str | None, seed: int) -> tuple[dict[str, dict], dic
     if tuned is None:
         return {}, None
     check_reporting_seed(seed, tuned["seed"])
-    return chosen_settings(tuned), {"file": str(path), "seed": tuned["seed"],
+    return chosen_settings(tuned), {"file": recorded_path(path), "seed": tuned["seed"],
                                     "budget": tuned["budget"]}
 
 
 __all__ = ["NO_TUNING", "REPORTING_SEED", "TUNED_FILE", "check_reporting_seed",
-           "chosen_settings", "for_report", "load"]
+           "chosen_settings", "for_report", "load", "recorded_path"]

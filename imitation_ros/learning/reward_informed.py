@@ -112,6 +112,30 @@ def evidence(learner: ImitationLearner) -> tuple[np.ndarray, np.ndarray]:
     return counts[rows], own[rows]
 
 
+def contradicted_rows(learner: ImitationLearner, own: np.ndarray) -> np.ndarray:
+    """[S, A]: the rows the observer has tried where none of the outcomes it saw most often is
+    a most likely outcome under tau-hat (EM put the mentor's moves on the wrong hidden action,
+    a local optimum that pi-hat^m shares). ``own`` [S, A]: the observer's own count of the row,
+    as :func:`evidence` gives it."""
+    tau, A = learner.model.tau_, learner.n_actions
+    context = _context(learner)
+    n_rows = (int(context.max()) + 1) * A
+    best = np.zeros(n_rows)
+    np.maximum.at(best, tau.keys // tau.n_outcomes, tau.values)
+    os_, oa, ons, oc = learner.stats.observer_arrays()
+    keys, inverse = np.unique((context[os_] * A + oa) * tau.n_outcomes + context[ons],
+                              return_inverse=True)
+    counts = np.bincount(inverse, weights=oc, minlength=len(keys))
+    rows, outcomes = np.divmod(keys, tau.n_outcomes)
+    most = np.zeros(n_rows)
+    np.maximum.at(most, rows, counts)
+    likely = tau.prob(rows // A, rows % A, outcomes) >= best[rows] * (1 - 1e-9)
+    agrees = np.zeros(n_rows, dtype=bool)
+    agrees[rows[(counts >= most[rows]) & likely]] = True
+    state_rows = context[:, None] * A + np.arange(A)[None, :]
+    return (own >= 1) & ~agrees[state_rows]
+
+
 class RewardInformedPlanner:
     """ParamImit+R's policy for the observer from a fitted learner.
 
@@ -142,10 +166,11 @@ class RewardInformedPlanner:
         regular = np.bincount(ms, weights=mc, minlength=S) >= self.support_visits
         support = regular[:, None] & greedy_sets(learner.pi_hat)
         total, own = evidence(learner)
-        own_rows = own >= self.m_known
-        next_states, probs = successor_lists(learner, own_rows)
+        contradicted = contradicted_rows(learner, own)
+        next_states, probs = successor_lists(learner, (own >= self.m_known) | contradicted)
+        known = (own >= self.m_known) | ((total >= self.m_known) & (own >= 1) & ~contradicted)
         return {"next_states": next_states, "probs": probs, "rewards": self.rewards,
-                "known": own_rows | ((total >= self.m_known) & (own >= 1)), "tried": tried,
+                "known": known, "tried": tried,
                 "support": support if explore else np.zeros_like(support),
                 "pi_hat": learner.pi_hat}
 

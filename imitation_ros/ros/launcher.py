@@ -139,7 +139,8 @@ class StopSignals:
 def _protocol_config(args) -> ProtocolConfig:
     kwargs = {"map_text": load_map(args.map_file).text} if args.map_file else {}
     return ProtocolConfig(t_max=args.t_max, step=args.refit_every, seed=args.seed,
-                          slip=args.slip, **kwargs)
+                          slip=args.slip, **kwargs).with_settings(
+        {"observer_policy": args.observer_policy})
 
 
 def node_parameters(run_config: RunConfig, bag: Path | None, ns: str = "") -> dict:

@@ -22,7 +22,8 @@ NODES = settings.SYSTEM_NODES
 #: Stop order: each group is stopped and waited for before the next.
 STOP_GROUPS = (settings.SIMULATORS, ("em_learner",), ("recorder",))
 #: The settings a run is launched with (``imitation-ros launch`` flags, launch-file arguments).
-LAUNCH_ARGUMENTS = ("mode", "model", "seed", "t_max", "refit_every", "rate", "slip", "map_file")
+LAUNCH_ARGUMENTS = ("mode", "model", "seed", "t_max", "refit_every", "rate", "slip", "map_file",
+                    "observer_policy")
 #: The launch arguments that are no node's setting: name -> description (the flag's help).
 RUN_ARGUMENTS = {
     "bag": "bag directory the recorder creates (made absolute: the nodes' working directory "

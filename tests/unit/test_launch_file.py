@@ -157,3 +157,18 @@ def test_launch_file_starts_the_launchers_nodes_with_its_parameters(launch_descr
         assert {k: v for k, v in launched.items() if k != "min_subscribers"} == \
             {k: v for k, v in expected.items()
              if k != "min_subscribers" and not isinstance(v, LaunchConfiguration)}
+
+
+@pytest.mark.parametrize("policy", ["imitate", "plan"])
+def test_the_launchers_observer_policy_reaches_the_learners_parameters(policy):
+    """--observer-policy (as the launch file's observer_policy:=) is in the parameter file the
+    launcher writes, which the learner reads (the launch file passes it to the learner only)."""
+    from imitation_ros.config import RunConfig
+    from imitation_ros.ros.launcher import _protocol_config, node_parameters
+    args = build_parser(["launch"]).parse_args(["launch", "--observer-policy", policy])
+    config = _protocol_config(args)
+    assert config.plan.policy == policy
+    shared = node_parameters(RunConfig(config), None)["/**"]["ros__parameters"]
+    assert shared["observer_policy"] == policy
+    assert system.arguments_for("em_learner")[-1] == "observer_policy"
+    assert "observer_policy" not in system.arguments_for("mentor_sim")

@@ -21,6 +21,7 @@ from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.learning.reward_informed import (
     RewardInformedPlanner,
+    contradicted_rows,
     evidence,
     successor_lists,
 )
@@ -43,9 +44,10 @@ def _chain(n=4):
 def test_planning_model_loops_optimistic_and_unknown_pairs():
     next_states, probs, rewards = _chain()
     known = np.ones((4, 2), bool)
-    known[1, 0] = False                                  # unknown, off the support
+    known[1, 0] = False                                  # unknown, untried, off the support
     tried = np.ones((4, 2), bool)
     tried[2, 1] = False                                  # untried, on the support
+    tried[1, 0] = False
     support = np.zeros((4, 2), bool)
     support[2, 1] = True
     model = planning_model(next_states, probs, rewards, known, tried, support, 0.9, r_max=5.0)
@@ -53,6 +55,21 @@ def test_planning_model_loops_optimistic_and_unknown_pairs():
     assert model.rewards[2, 1] == 5.0
     assert model.next_states[1, 0, 0] == 1 and model.rewards[1, 0] == 0.0
     assert model.next_states[0, 1, 0] == 1 and model.rewards[3, 0] == 1.0
+
+
+def test_a_tried_pair_off_the_support_is_planned_on_what_was_seen():
+    """Every action of state 1 is too little tried to be known: planned on its rows, moving
+    right is still worth more than staying (a 0-paying self-loop would make them equal)."""
+    next_states, probs, rewards = _chain()
+    known = np.ones((4, 2), bool)
+    known[1] = False
+    everything = np.ones((4, 2), bool)
+    nowhere = np.zeros((4, 2), bool)
+    model = planning_model(next_states, probs, rewards, known, everything, nowhere, 0.9, 5.0)
+    assert model.next_states[1, 1, 0] == 2
+    policy = reward_informed_policy(next_states, probs, rewards, known, everything, nowhere,
+                                    np.full((4, 2), 0.5), 0.9, r_max=5.0)
+    assert policy[1].tolist() == [0.0, 1.0]
 
 
 def test_untried_rewards_off_the_support_count_as_zero():
@@ -159,6 +176,46 @@ def test_evidence_counts_every_transition_once(factored):
     assert total[first].sum() == pytest.approx(learner.stats.n_mentor + learner.stats.n_observer)
     assert own[first].sum() == pytest.approx(learner.stats.n_observer)
     assert np.all(total >= own)
+
+
+def _contradicted_reference(learner, own):
+    """contradicted_rows by loops over the rows (unfactored: a row is a state and an action)."""
+    os_, oa, ons, oc = learner.stats.observer_arrays()
+    seen: dict[tuple[int, int], dict[int, float]] = {}
+    for s, a, n, c in zip(os_, oa, ons, oc):
+        seen.setdefault((int(s), int(a)), {}).setdefault(int(n), 0.0)
+        seen[(int(s), int(a))][int(n)] += c
+    tau = learner.model.tau_
+    out = np.zeros(own.shape, bool)
+    for (s, a), outcomes in seen.items():
+        listed = [v for k, v in zip(tau.keys, tau.values) if k // tau.n_outcomes == s * 4 + a]
+        frequent = [n for n, c in outcomes.items() if c == max(outcomes.values())]
+        out[s, a] = not any(tau.prob(s, a, n) >= max(listed) * (1 - 1e-9) for n in frequent)
+    return out & (own >= 1)
+
+
+def test_contradicted_rows_are_the_tried_rows_whose_estimate_misses_what_was_seen():
+    mdp = FlagWorldMDP(parse_map(SMALL_MAP))
+    learner, _ = _fed_learner(mdp, False, steps=800)
+    _, own = evidence(learner)
+    before = contradicted_rows(learner, own)
+    assert (before == _contradicted_reference(learner, own)).all()
+    # a row the estimate agrees with, seen 5 more times ending where tau-hat least expects
+    s, a = map(int, np.argwhere((own >= 1) & ~before)[0])
+    likely = learner.model.state_transition_probs(np.full(mdp.n_states, s),
+                                                  np.full(mdp.n_states, a),
+                                                  np.arange(mdp.n_states))
+    unlikely = int(np.argmin(likely))
+    for _ in range(int(own[s, a]) + 1):
+        learner.stats.add_observer(s, a, unlikely)
+    _, own = evidence(learner)
+    after = contradicted_rows(learner, own)
+    assert after[s, a] and (after == _contradicted_reference(learner, own)).all()
+    # the planner takes such a row from the observer's own counts, and not as known
+    planner = RewardInformedPlanner(mdp.rewards, mdp.gamma, m_known=1e6)
+    inputs = planner.inputs(learner)
+    assert not inputs["known"][s, a]
+    assert unlikely in inputs["next_states"][s, a][inputs["probs"][s, a] > 0.5]
 
 
 @pytest.mark.parametrize("factored", [False, True])

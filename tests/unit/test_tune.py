@@ -159,3 +159,19 @@ def test_fig2b_update_reruns_only_the_methods_whose_settings_changed(tmp_path, c
     assert list(merged["methods"]) == ["bco", "mentor"] and merged["config"]["updated"] == ["bco"]
     assert merged["methods"]["bco"]["hyperparameters"]["refit_every"] == 400
     assert merged["methods"]["mentor"] == first["methods"]["mentor"]
+
+
+def test_results_record_the_tuned_file_relative_to_the_repository(tmp_path, monkeypatch):
+    """config.tuning.file means the same file on every clone: the committed file is recorded as
+    imitation_ros/experiments/tuned.json however it was named, a file elsewhere as given."""
+    expected = "imitation_ros/experiments/tuned.json"
+    assert tuned.recorded_path(tuned.TUNED_FILE) == expected
+    monkeypatch.chdir(REPO / "imitation_ros")
+    assert tuned.recorded_path("experiments/../experiments/tuned.json") == expected
+    elsewhere = tmp_path / "tuned.json"
+    assert tuned.recorded_path(elsewhere) == str(elsewhere)
+    elsewhere.write_text(json.dumps({"seed": 9, "budget": {}, "methods": {}}))
+    assert tuned.for_report(tuned.TUNED_FILE, 0)[1]["file"] == expected
+    for figure in ("fig2a", "fig2b"):
+        recorded = json.loads((REPO / "docs" / figure / "results.json").read_text())
+        assert recorded["config"]["tuning"]["file"] == expected, figure
