@@ -208,9 +208,9 @@ SETTINGS: tuple[Setting, ...] = (
        "around: imitate = pi-hat^m (ParamImit); plan = ParamImit+R, the optimal policy of the "
        "learned tau-hat and the observer's own rewards, optimistic on the mentor's untried "
        "actions (docs/model.md)", ("em_learner",), choices=OBSERVER_POLICIES),
-    _s("plan_known", 3.0, "plan: the evidence (own plus expected mentor transitions) a row of "
-       "tau-hat needs to be planned on; with this many own transitions the row is the "
-       "observer's own counts", ("em_learner",), low=0.0, high=1e9),
+    _s("plan_known", 3.0, "plan: the observer's own transitions a row needs to be planned on "
+       "(as its own counts); fewer: a self-loop, worth r_max on the mentor's support",
+       ("em_learner",), low=0.0, high=1e9),
     _s("plan_support", 10, "plan: a state the mentor left this many times is on its support "
        "(its pi-hat^m actions are optimistic until the observer tried them)", ("em_learner",),
        low=1),

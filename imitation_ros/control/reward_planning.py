@@ -8,17 +8,16 @@ pi-hat^m(.|s)). The planning MDP is
 
     optimistic  = support and (not tried or not known):  a self-loop paying r_max
                   (worth r_max / (1 - gamma), the most any policy earns: R-max's device)
-    unknown     = not optimistic, not known, not tried:  a self-loop paying 0
-    the rest    (known, or tried off the support):       tau-hat(.|s, a) and R-hat(s, a)
+    unknown     = not optimistic and not known:          a self-loop paying 0
+    known       = the rest:                              tau-hat(.|s, a) and R-hat(s, a)
                   (R-hat = 0 where untried: off the mentor's support rewards are presumed absent)
 
-A pair off the support that the observer has tried is planned on what it saw there even when
-that is too little to count as known: a 0-paying self-loop would make every action of a state
-the mentor never shows worth 0 alike, and the observer, acting on pi-hat^m's guess there, could
-stay in it for good (a wall) once epsilon has decayed.
-
 and the observer acts on its optimal Q: argmax_a Q(s, a), ties broken towards pi-hat^m's greedy
-set and then uniformly. So the observer first walks the mentor's path and tries its actions (they
+set among the guided pairs and uniformly elsewhere: the caller guides the states the mentor
+shows regularly, without the actions whose row the observer's own outcomes contradict. (Where
+nothing is known every action is worth 0, and following pi-hat^m's guess, from little data or
+with EM's labels of the hidden actions swapped, say into a wall, would keep the observer there
+for good once epsilon has decayed: uniform ties walk it back to where its plan has values.) So the observer first walks the mentor's path and tries its actions (they
 promise r_max until tried), and once the path's rewards are known it follows its own plan, which
 also recovers from the states the mentor never shows.
 """
@@ -40,7 +39,7 @@ def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarr
     """The planning MDP of the module docstring from the learned successor lists
     (``next_states``/``probs`` [S, A, K]), the observed rewards and the three masks [S, A]."""
     optimistic = support & ~(tried & known)
-    looped = optimistic | ~(known | tried)
+    looped = optimistic | ~known
     n_states = rewards.shape[0]
     next_states = np.where(looped[:, :, None], np.arange(n_states)[:, None, None], next_states)
     first = np.zeros(probs.shape[2], dtype=bool)
@@ -50,18 +49,23 @@ def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarr
     return TabularMDP(next_states, probs, planned_rewards, gamma)
 
 
-def plan_policy(q: np.ndarray, pi_hat: np.ndarray) -> np.ndarray:
+def plan_policy(q: np.ndarray, pi_hat: np.ndarray, guided: np.ndarray | None = None
+                ) -> np.ndarray:
     """[S, A] uniform over argmax_a Q(s, a), narrowed to pi-hat^m's greedy set where the two
-    meet (the matrix the observer's epsilon-greedy acts around)."""
+    meet among the ``guided`` pairs [S, A] (default all; the matrix the observer's
+    epsilon-greedy acts around)."""
     best = q >= q.max(axis=1, keepdims=True) - Q_TIE_RTOL * (1 + np.abs(q).max(axis=1,
                                                                                keepdims=True))
     preferred = best & greedy_sets(pi_hat)
+    if guided is not None:
+        preferred &= np.asarray(guided, dtype=bool)
     chosen = np.where(preferred.any(axis=1, keepdims=True), preferred, best)
     return chosen / chosen.sum(axis=1, keepdims=True)
 
 
 def reward_informed_policy(next_states, probs, rewards, known, tried, support, pi_hat,
-                           gamma: float, r_max: float, tol: float = 1e-8) -> np.ndarray:
+                           gamma: float, r_max: float, tol: float = 1e-8,
+                           guided: np.ndarray | None = None) -> np.ndarray:
     """[S, A]: ParamImit+R's policy, :func:`plan_policy` of the optimal Q of
     :func:`planning_model`."""
     model = planning_model(np.asarray(next_states), np.asarray(probs, dtype=float),
@@ -69,4 +73,4 @@ def reward_informed_policy(next_states, probs, rewards, known, tried, support, p
                            np.asarray(tried, dtype=bool), np.asarray(support, dtype=bool),
                            gamma, r_max)
     _, q, _ = value_iteration(model, tol=tol)
-    return plan_policy(q, pi_hat)
+    return plan_policy(q, pi_hat, guided)

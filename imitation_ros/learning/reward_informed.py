@@ -3,15 +3,16 @@ rewards, turned into the policy the observer acts around (docs/model.md, "ParamI
 
 From a fitted :class:`ImitationLearner` this module reads
 
-- tau-hat as successor lists over full states (a factored tau(l'|l, a) expanded through the
-  flags' CPT), the listed outcomes renormalised: the prior's mass on unseen outcomes is no
-  evidence, and a row with little evidence counts as unknown anyway;
-- the evidence behind each row of tau-hat, n(row) = the observer's own count of (row) plus the
-  mentor's expected count sum_{s'} n^m(s, s') q(a | s, s'), q proportional to
-  pi-hat(a|s) tau-hat(s'|s, a) (the E-step's posterior of the hidden action at the estimate);
-  a pair is *known* when n(row of (s, a)) >= ``m_known``;
+- the observer's own count n^o of each row of tau-hat (a factored row pools the flag sets of
+  its location); a pair is *known* when n^o(row of (s, a)) >= ``m_known``, and a known row is
+  planned on the observer's own counts (:func:`successor_lists`);
+- the rows the observer's own outcomes contradict (:func:`contradicted_rows`): EM can put the
+  mentor's moves on the wrong hidden action (a local optimum, drawn anew at every refit from a
+  random start), which pi-hat^m shares;
 - R-hat(s, a): the reward the observer received on (s, a), for the pairs it has tried;
-- the mentor's support: the states the mentor left, with the actions of pi-hat^m's greedy set;
+- the mentor's support: the states the mentor left at least ``support_visits`` times, with the
+  actions of pi-hat^m's greedy set; its ties are guided there, on the known rows no own
+  outcome contradicts;
 
 and plans on them with :func:`~imitation_ros.control.reward_planning.reward_informed_policy`.
 
@@ -91,32 +92,20 @@ def _context(learner: ImitationLearner) -> np.ndarray:
     return learner.factoring.location_of_state
 
 
-def evidence(learner: ImitationLearner) -> tuple[np.ndarray, np.ndarray]:
-    """([S, A], [S, A]): the evidence behind the row of tau-hat that (s, a) uses, all of it and
-    the observer's own (see the module docstring)."""
-    A, model, context = learner.n_actions, learner.model, _context(learner)
-    n_rows = (int(context.max()) + 1) * A
-    own = np.zeros(n_rows)
+def own_counts(learner: ImitationLearner) -> np.ndarray:
+    """[S, A]: the observer's own transitions in the row of tau-hat that (s, a) uses."""
+    A, context = learner.n_actions, _context(learner)
+    own = np.zeros((int(context.max()) + 1) * A)
     os_, oa, _, oc = learner.stats.observer_arrays()
     np.add.at(own, context[os_] * A + oa, oc)
-    counts = own.copy()
-    ms, mns, mc = learner.stats.mentor_arrays()
-    if len(ms):
-        joint = np.stack([model.pi_[ms, a] * model.state_transition_probs(
-            ms, np.full(len(ms), a), mns) for a in range(A)], axis=1)
-        total = joint.sum(axis=1, keepdims=True)
-        q = np.divide(joint, total, out=np.full_like(joint, 1.0 / A), where=total > 0)
-        np.add.at(counts, (context[ms][:, None] * A + np.arange(A)).ravel(),
-                  (mc[:, None] * q).ravel())
-    rows = context[:, None] * A + np.arange(A)[None, :]
-    return counts[rows], own[rows]
+    return own[context[:, None] * A + np.arange(A)[None, :]]
 
 
 def contradicted_rows(learner: ImitationLearner, own: np.ndarray) -> np.ndarray:
     """[S, A]: the rows the observer has tried where none of the outcomes it saw most often is
     a most likely outcome under tau-hat (EM put the mentor's moves on the wrong hidden action,
     a local optimum that pi-hat^m shares). ``own`` [S, A]: the observer's own count of the row,
-    as :func:`evidence` gives it."""
+    as :func:`own_counts` gives it."""
     tau, A = learner.model.tau_, learner.n_actions
     context = _context(learner)
     n_rows = (int(context.max()) + 1) * A
@@ -141,7 +130,7 @@ class RewardInformedPlanner:
 
     rewards : [S, A] the observer's reward R(s, a), read only where the observer tried (s, a).
     gamma : the discount the observer plans with.
-    m_known : evidence a row of tau-hat needs to count as known.
+    m_known : the observer's own transitions a row needs to count as known.
     r_max : the reward an optimistic pair promises per step (R-max's; default the largest
         reward in ``rewards``, the task's, as R-max is given it).
     """
@@ -165,14 +154,14 @@ class RewardInformedPlanner:
         ms, _, mc = learner.stats.mentor_arrays()
         regular = np.bincount(ms, weights=mc, minlength=S) >= self.support_visits
         support = regular[:, None] & greedy_sets(learner.pi_hat)
-        total, own = evidence(learner)
+        own = own_counts(learner)
         contradicted = contradicted_rows(learner, own)
-        next_states, probs = successor_lists(learner, (own >= self.m_known) | contradicted)
-        known = (own >= self.m_known) | ((total >= self.m_known) & (own >= 1) & ~contradicted)
+        known = own >= self.m_known
+        next_states, probs = successor_lists(learner, known)
         return {"next_states": next_states, "probs": probs, "rewards": self.rewards,
                 "known": known, "tried": tried,
                 "support": support if explore else np.zeros_like(support),
-                "pi_hat": learner.pi_hat}
+                "pi_hat": learner.pi_hat, "guided": regular[:, None] & known & ~contradicted}
 
     def policy(self, learner: ImitationLearner, explore: bool = True) -> np.ndarray:
         """[S, A]: the policy the observer acts around (uniform over its chosen actions);

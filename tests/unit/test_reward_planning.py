@@ -22,7 +22,7 @@ from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.learning.reward_informed import (
     RewardInformedPlanner,
     contradicted_rows,
-    evidence,
+    own_counts,
     successor_lists,
 )
 
@@ -44,10 +44,9 @@ def _chain(n=4):
 def test_planning_model_loops_optimistic_and_unknown_pairs():
     next_states, probs, rewards = _chain()
     known = np.ones((4, 2), bool)
-    known[1, 0] = False                                  # unknown, untried, off the support
+    known[1, 0] = False                                  # unknown, off the support
     tried = np.ones((4, 2), bool)
     tried[2, 1] = False                                  # untried, on the support
-    tried[1, 0] = False
     support = np.zeros((4, 2), bool)
     support[2, 1] = True
     model = planning_model(next_states, probs, rewards, known, tried, support, 0.9, r_max=5.0)
@@ -57,19 +56,25 @@ def test_planning_model_loops_optimistic_and_unknown_pairs():
     assert model.next_states[0, 1, 0] == 1 and model.rewards[3, 0] == 1.0
 
 
-def test_a_tried_pair_off_the_support_is_planned_on_what_was_seen():
-    """Every action of state 1 is too little tried to be known: planned on its rows, moving
-    right is still worth more than staying (a 0-paying self-loop would make them equal)."""
+def test_ties_follow_the_mentor_estimate_only_in_the_guided_states():
+    """Nothing known at state 1: every action is worth 0 there. pi-hat^m's guess decides among
+    the guided pairs (a state the mentor shows, a row the observer's data do not contradict),
+    elsewhere the ties stay uniform."""
     next_states, probs, rewards = _chain()
     known = np.ones((4, 2), bool)
     known[1] = False
     everything = np.ones((4, 2), bool)
     nowhere = np.zeros((4, 2), bool)
-    model = planning_model(next_states, probs, rewards, known, everything, nowhere, 0.9, 5.0)
-    assert model.next_states[1, 1, 0] == 2
+    pi_hat = np.tile([0.9, 0.1], (4, 1))                 # guesses "stay" everywhere
+    guided = np.ones((4, 2), bool)
     policy = reward_informed_policy(next_states, probs, rewards, known, everything, nowhere,
-                                    np.full((4, 2), 0.5), 0.9, r_max=5.0)
-    assert policy[1].tolist() == [0.0, 1.0]
+                                    pi_hat, 0.9, r_max=5.0, guided=guided)
+    assert policy[1].tolist() == [1.0, 0.0]
+    guided[1, 0] = False
+    policy = reward_informed_policy(next_states, probs, rewards, known, everything, nowhere,
+                                    pi_hat, 0.9, r_max=5.0, guided=guided)
+    assert policy[1].tolist() == [0.5, 0.5]
+    assert policy[2].tolist() == [0.0, 1.0]             # known: the plan decides, not the ties
 
 
 def test_untried_rewards_off_the_support_count_as_zero():
@@ -167,15 +172,17 @@ def test_own_rows_are_the_observers_counts():
 
 
 @pytest.mark.parametrize("factored", [False, True])
-def test_evidence_counts_every_transition_once(factored):
+def test_own_counts_count_every_observer_transition_once(factored):
     mdp = FlagWorldMDP(parse_map(SMALL_MAP))
     learner, _ = _fed_learner(mdp, factored, steps=500)
-    total, own = evidence(learner)
+    own = own_counts(learner)
     context = mdp.factoring().location_of_state if factored else np.arange(mdp.n_states)
     _, first = np.unique(context, return_index=True)       # one state per row context
-    assert total[first].sum() == pytest.approx(learner.stats.n_mentor + learner.stats.n_observer)
     assert own[first].sum() == pytest.approx(learner.stats.n_observer)
-    assert np.all(total >= own)
+    os_, oa, _, oc = learner.stats.observer_arrays()
+    s, a = int(os_[0]), int(oa[0])
+    same_row = (context[os_] == context[s]) & (oa == a)
+    assert own[s, a] == pytest.approx(oc[same_row].sum())
 
 
 def _contradicted_reference(learner, own):
@@ -197,7 +204,7 @@ def _contradicted_reference(learner, own):
 def test_contradicted_rows_are_the_tried_rows_whose_estimate_misses_what_was_seen():
     mdp = FlagWorldMDP(parse_map(SMALL_MAP))
     learner, _ = _fed_learner(mdp, False, steps=800)
-    _, own = evidence(learner)
+    own = own_counts(learner)
     before = contradicted_rows(learner, own)
     assert (before == _contradicted_reference(learner, own)).all()
     # a row the estimate agrees with, seen 5 more times ending where tau-hat least expects
@@ -208,14 +215,15 @@ def test_contradicted_rows_are_the_tried_rows_whose_estimate_misses_what_was_see
     unlikely = int(np.argmin(likely))
     for _ in range(int(own[s, a]) + 1):
         learner.stats.add_observer(s, a, unlikely)
-    _, own = evidence(learner)
+    own = own_counts(learner)
     after = contradicted_rows(learner, own)
     assert after[s, a] and (after == _contradicted_reference(learner, own)).all()
-    # the planner takes such a row from the observer's own counts, and not as known
-    planner = RewardInformedPlanner(mdp.rewards, mdp.gamma, m_known=1e6)
-    inputs = planner.inputs(learner)
-    assert not inputs["known"][s, a]
+    # the planner plans a known row on the observer's own counts, and pi-hat^m guides no tie
+    # on a contradicted one
+    inputs = RewardInformedPlanner(mdp.rewards, mdp.gamma, m_known=1.0).inputs(learner)
+    assert inputs["known"][s, a] and not inputs["guided"][s, a]
     assert unlikely in inputs["next_states"][s, a][inputs["probs"][s, a] > 0.5]
+    assert (inputs["guided"] <= inputs["known"] & ~after).all()
 
 
 @pytest.mark.parametrize("factored", [False, True])
