@@ -2,9 +2,10 @@
 on the mentor's support where the data do not cover it, with pi-hat^m to break ties.
 
 For every pair (s, a) the caller says whether its dynamics are known (enough evidence for its
-row of tau-hat), whether the observer has tried it (so R-hat(s, a) is the reward it received)
-and whether it lies on the mentor's support (s visited by the mentor, a in the greedy set of
-pi-hat^m(.|s)). The planning MDP is
+row of tau-hat: the learner's caller counts the observer's own transitions), whether the
+observer has tried it (so R-hat(s, a) is the reward it received) and whether it lies on the
+mentor's support (s visited by the mentor, a in the greedy set of pi-hat^m(.|s)). The planning
+MDP is
 
     optimistic  = support and (not tried or not known):  a self-loop paying r_max
                   (worth r_max / (1 - gamma), the most any policy earns: R-max's device)
@@ -13,13 +14,14 @@ pi-hat^m(.|s)). The planning MDP is
                   (R-hat = 0 where untried: off the mentor's support rewards are presumed absent)
 
 and the observer acts on its optimal Q: argmax_a Q(s, a), ties broken towards pi-hat^m's greedy
-set among the guided pairs and uniformly elsewhere: the caller guides the states the mentor
-shows regularly, without the actions whose row the observer's own outcomes contradict. (Where
-nothing is known every action is worth 0, and following pi-hat^m's guess, from little data or
-with EM's labels of the hidden actions swapped, say into a wall, would keep the observer there
-for good once epsilon has decayed: uniform ties walk it back to where its plan has values.) So the observer first walks the mentor's path and tries its actions (they
-promise r_max until tried), and once the path's rewards are known it follows its own plan, which
-also recovers from the states the mentor never shows.
+set among the guided pairs and uniformly elsewhere (the learner's caller guides the known pairs
+of the states the mentor shows regularly whose rows the observer's own outcomes do not
+contradict). Where nothing is known every action is worth 0, and following pi-hat^m's guess
+there (from little data, or with EM's labels of the hidden actions swapped: say into a wall)
+would keep the observer in place for good once epsilon has decayed; uniform ties walk it back
+to where its plan has values. So the observer first walks the mentor's path and tries its
+actions (they promise r_max until known), and once the path's rewards are known it follows its
+own plan, which also recovers from the states the mentor never shows.
 """
 
 from __future__ import annotations
