@@ -79,7 +79,11 @@ def test_the_committed_tuning_and_figures_keep_the_rule():
     and ran with the file's choices."""
     committed = tuned.load(tuned.TUNED_FILE)
     assert committed["seed"] != tuned.REPORTING_SEED
-    assert set(committed["methods"]) <= set(METHODS)
+    # every method with something to tune, with the same budget of configurations and runs
+    assert list(committed["methods"]) == [m for m in METHODS if SEARCH_SPACES[m]]
+    assert committed["budget"]["runs"] >= 3
+    assert {len(t["runs"]) for e in committed["methods"].values() for t in e["trials"]} == \
+        {committed["budget"]["runs"]}
     budgets = {len(e["trials"]) for e in committed["methods"].values() if e["space"]}
     assert budgets == {committed["budget"]["configurations"]}
     fig2b = json.loads((REPO / "docs/fig2b/results.json").read_text())
