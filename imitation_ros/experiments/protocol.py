@@ -9,6 +9,7 @@ numbers.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import asdict
 
 import numpy as np
@@ -19,9 +20,22 @@ from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.environment import GridEnvironment
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.errors import UserError
-from imitation_ros.learning.evaluation import PhaseMetrics, phase_metrics
+from imitation_ros.learning.evaluation import PhaseMetrics, TruthCache, phase_metrics
 from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.seeding import component_rng
+
+
+def solved_world(config: ProtocolConfig) -> tuple[FlagWorldMDP, Mentor]:
+    """The config's MDP and its solved mentor, built once per process: on a large map solving the
+    mentor costs far more than a run (81 s at 10^6 states), and every run of a sweep that a
+    worker process takes shares its world. Neither is changed by a run."""
+    return _solved_world(config.map_text, config.slip, config.gamma, config.value_tol)
+
+
+@functools.lru_cache(maxsize=2)
+def _solved_world(map_text: str, slip: float, gamma: float, value_tol: float):
+    mdp = ProtocolConfig(map_text=map_text, slip=slip, gamma=gamma).mdp()
+    return mdp, Mentor.solve(mdp, value_tol)
 
 
 class ImitationRun:
@@ -32,8 +46,12 @@ class ImitationRun:
         if model not in MODELS:
             raise UserError(f"model must be one of {', '.join(MODELS)}, got {model!r}")
         self.config, self.model_name, self.run = config, model, run
+        if mdp is None and mentor is None:
+            mdp, mentor = solved_world(config)
         self.mdp = mdp or config.mdp()
         self.mentor = mentor or Mentor.solve(self.mdp, config.value_tol)
+        #: kept across the phases' evaluations (the LUs of the blocks whose policy stays)
+        self.truth = TruthCache(self.mdp)
         mdp, seed = self.mdp, config.seed
         self.mentor_env = GridEnvironment(mdp, component_rng(seed, "mentor", run))
         observer_rng = component_rng(seed, "observer", run)
@@ -84,7 +102,7 @@ class ImitationRun:
     def metrics(self, reward: float = 0.0, mentor_reward: float = 0.0, fit_seconds: float = 0.0,
                 iterations: int = 0, converged: bool = True) -> PhaseMetrics:
         return phase_metrics(self.mdp, self.mentor, self.learner, self.observer, self.t, reward,
-                             mentor_reward, fit_seconds, iterations, converged)
+                             mentor_reward, fit_seconds, iterations, converged, truth=self.truth)
 
     def behaviour(self, explore: bool = True) -> np.ndarray:
         """[S, A]: what the observer acts around, pi-hat^m or (ParamImit+R) the plan;
