@@ -2,9 +2,10 @@
 on the mentor's support where the data do not cover it, with pi-hat^m to break ties.
 
 For every pair (s, a) the caller says whether its dynamics are known (enough evidence for its
-row of tau-hat), whether the observer has tried it (so R-hat(s, a) is the reward it received)
-and whether it lies on the mentor's support (s visited by the mentor, a in the greedy set of
-pi-hat^m(.|s)). The planning MDP is
+row of tau-hat: the learner's caller counts the observer's own transitions), whether the
+observer has tried it (so R-hat(s, a) is the reward it received) and whether it lies on the
+mentor's support (s visited by the mentor, a in the greedy set of pi-hat^m(.|s)). The planning
+MDP is
 
     optimistic  = support and (not tried or not known):  a self-loop paying r_max
                   (worth r_max / (1 - gamma), the most any policy earns: R-max's device)
@@ -13,9 +14,14 @@ pi-hat^m(.|s)). The planning MDP is
                   (R-hat = 0 where untried: off the mentor's support rewards are presumed absent)
 
 and the observer acts on its optimal Q: argmax_a Q(s, a), ties broken towards pi-hat^m's greedy
-set and then uniformly. So the observer first walks the mentor's path and tries its actions (they
-promise r_max until tried), and once the path's rewards are known it follows its own plan, which
-also recovers from the states the mentor never shows.
+set among the guided pairs and uniformly elsewhere (the learner's caller guides the known pairs
+of the states the mentor shows regularly whose rows the observer's own outcomes do not
+contradict). Where nothing is known every action is worth 0, and following pi-hat^m's guess
+there (from little data, or with EM's labels of the hidden actions swapped: say into a wall)
+would keep the observer in place for good once epsilon has decayed; uniform ties walk it back
+to where its plan has values. So the observer first walks the mentor's path and tries its
+actions (they promise r_max until known), and once the path's rewards are known it follows its
+own plan, which also recovers from the states the mentor never shows.
 """
 
 from __future__ import annotations
@@ -45,18 +51,23 @@ def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarr
     return TabularMDP(next_states, probs, planned_rewards, gamma)
 
 
-def plan_policy(q: np.ndarray, pi_hat: np.ndarray) -> np.ndarray:
+def plan_policy(q: np.ndarray, pi_hat: np.ndarray, guided: np.ndarray | None = None
+                ) -> np.ndarray:
     """[S, A] uniform over argmax_a Q(s, a), narrowed to pi-hat^m's greedy set where the two
-    meet (the matrix the observer's epsilon-greedy acts around)."""
+    meet among the ``guided`` pairs [S, A] (default all; the matrix the observer's
+    epsilon-greedy acts around)."""
     best = q >= q.max(axis=1, keepdims=True) - Q_TIE_RTOL * (1 + np.abs(q).max(axis=1,
                                                                                keepdims=True))
     preferred = best & greedy_sets(pi_hat)
+    if guided is not None:
+        preferred &= np.asarray(guided, dtype=bool)
     chosen = np.where(preferred.any(axis=1, keepdims=True), preferred, best)
     return chosen / chosen.sum(axis=1, keepdims=True)
 
 
 def reward_informed_policy(next_states, probs, rewards, known, tried, support, pi_hat,
-                           gamma: float, r_max: float, tol: float = 1e-8) -> np.ndarray:
+                           gamma: float, r_max: float, tol: float = 1e-8,
+                           guided: np.ndarray | None = None) -> np.ndarray:
     """[S, A]: ParamImit+R's policy, :func:`plan_policy` of the optimal Q of
     :func:`planning_model`."""
     model = planning_model(np.asarray(next_states), np.asarray(probs, dtype=float),
@@ -64,4 +75,4 @@ def reward_informed_policy(next_states, probs, rewards, known, tried, support, p
                            np.asarray(tried, dtype=bool), np.asarray(support, dtype=bool),
                            gamma, r_max)
     _, q, _ = value_iteration(model, tol=tol)
-    return plan_policy(q, pi_hat)
+    return plan_policy(q, pi_hat, guided)

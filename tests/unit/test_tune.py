@@ -79,7 +79,11 @@ def test_the_committed_tuning_and_figures_keep_the_rule():
     and ran with the file's choices."""
     committed = tuned.load(tuned.TUNED_FILE)
     assert committed["seed"] != tuned.REPORTING_SEED
-    assert set(committed["methods"]) <= set(METHODS)
+    # every method with something to tune, with the same budget of configurations and runs
+    assert list(committed["methods"]) == [m for m in METHODS if SEARCH_SPACES[m]]
+    assert committed["budget"]["runs"] >= 3
+    assert {len(t["runs"]) for e in committed["methods"].values() for t in e["trials"]} == \
+        {committed["budget"]["runs"]}
     budgets = {len(e["trials"]) for e in committed["methods"].values() if e["space"]}
     assert budgets == {committed["budget"]["configurations"]}
     fig2b = json.loads((REPO / "docs/fig2b/results.json").read_text())
@@ -159,3 +163,19 @@ def test_fig2b_update_reruns_only_the_methods_whose_settings_changed(tmp_path, c
     assert list(merged["methods"]) == ["bco", "mentor"] and merged["config"]["updated"] == ["bco"]
     assert merged["methods"]["bco"]["hyperparameters"]["refit_every"] == 400
     assert merged["methods"]["mentor"] == first["methods"]["mentor"]
+
+
+def test_results_record_the_tuned_file_relative_to_the_repository(tmp_path, monkeypatch):
+    """config.tuning.file means the same file on every clone: the committed file is recorded as
+    imitation_ros/experiments/tuned.json however it was named, a file elsewhere as given."""
+    expected = "imitation_ros/experiments/tuned.json"
+    assert tuned.recorded_path(tuned.TUNED_FILE) == expected
+    monkeypatch.chdir(REPO / "imitation_ros")
+    assert tuned.recorded_path("experiments/../experiments/tuned.json") == expected
+    elsewhere = tmp_path / "tuned.json"
+    assert tuned.recorded_path(elsewhere) == str(elsewhere)
+    elsewhere.write_text(json.dumps({"seed": 9, "budget": {}, "methods": {}}))
+    assert tuned.for_report(tuned.TUNED_FILE, 0)[1]["file"] == expected
+    for figure in ("fig2a", "fig2b"):
+        recorded = json.loads((REPO / "docs" / figure / "results.json").read_text())
+        assert recorded["config"]["tuning"]["file"] == expected, figure
