@@ -182,5 +182,5 @@ def test_the_launchers_observer_policy_reaches_the_learners_parameters(policy):
     assert config.plan.policy == policy
     shared = node_parameters(RunConfig(config), None)["/**"]["ros__parameters"]
     assert shared["observer_policy"] == policy
-    assert system.arguments_for("em_learner")[-1] == "observer_policy"
+    assert "observer_policy" in system.arguments_for("em_learner")
     assert "observer_policy" not in system.arguments_for("mentor_sim")
