@@ -110,3 +110,89 @@ def test_every_node_reports_and_a_sync_simulator_errors_when_the_policy_stops(ro
         assert status["t"] == 200
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
     assert {hardware for _, _, hardware in statuses.seen} == {socket.gethostname()}
+
+
+def test_the_tracker_relays_the_sensors_frames_and_reports_like_every_node(ros, nodes):
+    """mentor_tracker over DDS: one frame per mentor step, each what the core's sensor draws
+    from the run's sensor stream (missed ones not detected); a repeated step (a resend) sends
+    its frame again unchanged, a step back is not sampled, both counted (WARN); a mentor that
+    falls silent is reported stopped (ERROR)."""
+    from imitation_ros.config import ProtocolConfig
+    from imitation_ros.domain.sensor import make_sensor, observation_frame
+    from imitation_ros.seeding import component_rng
+
+    node, executor, statuses = ros
+    frames = []
+    topic = contract.MENTOR_OBSERVATION
+    node.create_subscription(topic.msg_type, topic.name,
+                             lambda msg: frames.append(contract.decode_observation(msg, 0.5)),
+                             topic.qos)
+    nodes.start("mentor_tracker", node_command(
+        "mentor_tracker", "-r", "__ns:=/d", "-p", "observation_model:=pose",
+        "-p", "observation_noise:=0.4", "-p", "observation_dropout:=0.3", "-p", "seed:=9",
+        "-p", "observation_period:=0.5", "-p", "stale_after:=2.0"))
+    tracker = "/d/mentor_tracker: tracker"
+    statuses.wait_for(executor, tracker, nodes.alive, OK)
+    mentor = node.create_publisher(contract.MENTOR_STATE.msg_type, contract.MENTOR_STATE.name,
+                                   contract.MENTOR_STATE.qos)
+    assert spin_until(executor, lambda: mentor.get_subscription_count() >= 1, 20, nodes.alive)
+    states = [(step * 7) % 264 for step in range(20)]
+    for step, state in enumerate(states):
+        mentor.publish(contract.encode_mentor_state(step, step == 0, state))
+    assert spin_until(executor, lambda: len(frames) >= 20, 20, nodes.alive), nodes.describe()
+    sensor = make_sensor(ProtocolConfig().grid(), "pose", 0.4, 0.3)
+    rng = component_rng(9, "sensor", 0)
+    expected = [observation_frame(sensor, step, sensor.sample(state, rng))
+                for step, state in enumerate(states)]
+    assert frames == expected and any(f.position is None for f in frames)
+    mentor.publish(contract.encode_mentor_state(19, False, 3))        # a resend: the same frame
+    assert spin_until(executor, lambda: len(frames) == 21, 20, nodes.alive), nodes.describe()
+    assert frames[20] == frames[19]
+    mentor.publish(contract.encode_mentor_state(4, False, 3))         # behind: not sampled
+    warned = statuses.wait_for(executor, tracker, nodes.alive, WARN, "rejected +1")
+    assert warned["relayed"] == 21 and warned["resent"] == 1
+    assert warned["missed"] == sum(f.position is None for f in frames[:20])
+    statuses.wait_for(executor, tracker, nodes.alive, ERROR, "/d/mentor/state stopped")
+    assert len(frames) == 21
+    assert nodes.stop("mentor_tracker") == 0, nodes.describe()
+
+
+def test_a_learner_on_mentor_observation_counts_frames_it_cannot_use(ros, nodes):
+    """em_learner with a location sensor over DDS: frames of any tracker are read by frame, stamp
+    and position; another frame, a non-finite pose, a position in a wall and a step back are
+    rejected by kind, and the good frames (a not-detected one among them) make the fit."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    from imitation_ros.domain.gridmap import flagworld
+    from imitation_ros.messages import ObservationFrame, cell_centre
+
+    node, executor, statuses = ros
+    nodes.start("em_learner", node_command(
+        "em_learner", "-r", "__ns:=/d", "-p", "mode:=free", "-p", "refit_every:=4",
+        "-p", "observation_model:=location", "-p", "observation_noise:=0.1"))
+    frames = node.create_publisher(PoseWithCovarianceStamped, contract.MENTOR_OBSERVATION.name,
+                                   contract.MENTOR_OBSERVATION.qos)
+    assert spin_until(executor, lambda: frames.get_subscription_count() >= 1, 20, nodes.alive)
+    grid = flagworld()
+    wall = tuple(int(v) for v in np.argwhere(grid.walls)[0])
+    cell = tuple(grid.cells[0])
+
+    def frame(step, at=cell, detected=True):
+        position = cell_centre(at, grid.shape[0]) if detected else None
+        return contract.encode_observation(ObservationFrame(step, position, (0.1, 0, 0, 0.1)),
+                                           1.0)
+
+    other = frame(2)
+    other.header.frame_id = "odom"
+    broken = frame(2)
+    broken.pose.pose.position.x = float("nan")
+    for msg in (frame(0), frame(1, detected=False), other, broken, frame(2, wall), frame(0),
+                frame(3), frame(4)):
+        frames.publish(msg)
+    fit = statuses.wait_for(executor, "/d/em_learner: fit", nodes.alive, text="fit 1")
+    # steps 0..4: step 1 not detected, step 2 (every frame of it rejected) missing
+    assert (fit["T"], fit["n_mentor_frames"], fit["rejected"]) == (4, 5, 4)
+    assert {key: fit[key] for key in fit if key.startswith("rejected_")} == {
+        "rejected_mentor_bad_layout": 1, "rejected_mentor_bad_value": 1,
+        "rejected_mentor_bad_observation": 1, "rejected_mentor_backwards_step": 1}
+    assert nodes.stop("em_learner") == 0, nodes.describe()

@@ -44,6 +44,10 @@ class MatchesAction(Recorded):
     """launch.events.matches_action(action)."""
 
 
+class NotEquals(Recorded):
+    """launch.conditions.LaunchConfigurationNotEquals(name, value)."""
+
+
 def by_kind(description, kind) -> list:
     return [a for a in description.args[0] if isinstance(a, kind)]
 
@@ -60,6 +64,7 @@ def launch_description(tmp_path, monkeypatch):
         "launch": {"LaunchDescription": Recorded},
         "launch.actions": {"DeclareLaunchArgument": Recorded, "EmitEvent": Recorded,
                            "RegisterEventHandler": Recorded},
+        "launch.conditions": {"LaunchConfigurationNotEquals": NotEquals},
         "launch.event_handlers": {"OnProcessExit": Recorded},
         "launch.events": {"Shutdown": Recorded, "matches_action": MatchesAction},
         "launch.events.process": {"SignalProcess": Recorded},
@@ -152,8 +157,30 @@ def test_launch_file_starts_the_launchers_nodes_with_its_parameters(launch_descr
         if executable == "recorder":
             expected["bag"] = LaunchConfiguration("bag")
         assert overrides == expected, executable
+        # the tracker runs where the launcher starts it: unless the observation model is exact
+        condition = node.kwargs.get("condition")
+        if executable == system.TRACKER:
+            assert condition.args == ("observation_model", "exact")
+            assert not system.runs(executable, "exact") and system.runs(executable, "pose")
+        else:
+            assert condition is None and system.runs(executable, "exact")
         # the launcher's parameters for the same node differ only by the monitor it runs
         launched = system.node_parameters(executable, recorder=True, monitor=True)
         assert {k: v for k, v in launched.items() if k != "min_subscribers"} == \
             {k: v for k, v in expected.items()
              if k != "min_subscribers" and not isinstance(v, LaunchConfiguration)}
+
+
+@pytest.mark.parametrize("policy", ["imitate", "plan"])
+def test_the_launchers_observer_policy_reaches_the_learners_parameters(policy):
+    """--observer-policy (as the launch file's observer_policy:=) is in the parameter file the
+    launcher writes, which the learner reads (the launch file passes it to the learner only)."""
+    from imitation_ros.config import RunConfig
+    from imitation_ros.ros.launcher import _protocol_config, node_parameters
+    args = build_parser(["launch"]).parse_args(["launch", "--observer-policy", policy])
+    config = _protocol_config(args)
+    assert config.plan.policy == policy
+    shared = node_parameters(RunConfig(config), None)["/**"]["ros__parameters"]
+    assert shared["observer_policy"] == policy
+    assert "observer_policy" in system.arguments_for("em_learner")
+    assert "observer_policy" not in system.arguments_for("mentor_sim")

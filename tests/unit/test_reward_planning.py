@@ -21,7 +21,8 @@ from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.learning.learner import ImitationLearner
 from imitation_ros.learning.reward_informed import (
     RewardInformedPlanner,
-    evidence,
+    contradicted_rows,
+    own_counts,
     successor_lists,
 )
 
@@ -53,6 +54,27 @@ def test_planning_model_loops_optimistic_and_unknown_pairs():
     assert model.rewards[2, 1] == 5.0
     assert model.next_states[1, 0, 0] == 1 and model.rewards[1, 0] == 0.0
     assert model.next_states[0, 1, 0] == 1 and model.rewards[3, 0] == 1.0
+
+
+def test_ties_follow_the_mentor_estimate_only_in_the_guided_states():
+    """Nothing known at state 1: every action is worth 0 there. pi-hat^m's guess decides among
+    the guided pairs (a state the mentor shows, a row the observer's data do not contradict),
+    elsewhere the ties stay uniform."""
+    next_states, probs, rewards = _chain()
+    known = np.ones((4, 2), bool)
+    known[1] = False
+    everything = np.ones((4, 2), bool)
+    nowhere = np.zeros((4, 2), bool)
+    pi_hat = np.tile([0.9, 0.1], (4, 1))                 # guesses "stay" everywhere
+    guided = np.ones((4, 2), bool)
+    policy = reward_informed_policy(next_states, probs, rewards, known, everything, nowhere,
+                                    pi_hat, 0.9, r_max=5.0, guided=guided)
+    assert policy[1].tolist() == [1.0, 0.0]
+    guided[1, 0] = False
+    policy = reward_informed_policy(next_states, probs, rewards, known, everything, nowhere,
+                                    pi_hat, 0.9, r_max=5.0, guided=guided)
+    assert policy[1].tolist() == [0.5, 0.5]
+    assert policy[2].tolist() == [0.0, 1.0]             # known: the plan decides, not the ties
 
 
 def test_untried_rewards_off_the_support_count_as_zero():
@@ -150,15 +172,58 @@ def test_own_rows_are_the_observers_counts():
 
 
 @pytest.mark.parametrize("factored", [False, True])
-def test_evidence_counts_every_transition_once(factored):
+def test_own_counts_count_every_observer_transition_once(factored):
     mdp = FlagWorldMDP(parse_map(SMALL_MAP))
     learner, _ = _fed_learner(mdp, factored, steps=500)
-    total, own = evidence(learner)
+    own = own_counts(learner)
     context = mdp.factoring().location_of_state if factored else np.arange(mdp.n_states)
     _, first = np.unique(context, return_index=True)       # one state per row context
-    assert total[first].sum() == pytest.approx(learner.stats.n_mentor + learner.stats.n_observer)
     assert own[first].sum() == pytest.approx(learner.stats.n_observer)
-    assert np.all(total >= own)
+    os_, oa, _, oc = learner.stats.observer_arrays()
+    s, a = int(os_[0]), int(oa[0])
+    same_row = (context[os_] == context[s]) & (oa == a)
+    assert own[s, a] == pytest.approx(oc[same_row].sum())
+
+
+def _contradicted_reference(learner, own):
+    """contradicted_rows by loops over the rows (unfactored: a row is a state and an action)."""
+    os_, oa, ons, oc = learner.stats.observer_arrays()
+    seen: dict[tuple[int, int], dict[int, float]] = {}
+    for s, a, n, c in zip(os_, oa, ons, oc):
+        seen.setdefault((int(s), int(a)), {}).setdefault(int(n), 0.0)
+        seen[(int(s), int(a))][int(n)] += c
+    tau = learner.model.tau_
+    out = np.zeros(own.shape, bool)
+    for (s, a), outcomes in seen.items():
+        listed = [v for k, v in zip(tau.keys, tau.values) if k // tau.n_outcomes == s * 4 + a]
+        frequent = [n for n, c in outcomes.items() if c == max(outcomes.values())]
+        out[s, a] = not any(tau.prob(s, a, n) >= max(listed) * (1 - 1e-9) for n in frequent)
+    return out & (own >= 1)
+
+
+def test_contradicted_rows_are_the_tried_rows_whose_estimate_misses_what_was_seen():
+    mdp = FlagWorldMDP(parse_map(SMALL_MAP))
+    learner, _ = _fed_learner(mdp, False, steps=800)
+    own = own_counts(learner)
+    before = contradicted_rows(learner, own)
+    assert (before == _contradicted_reference(learner, own)).all()
+    # a row the estimate agrees with, seen 5 more times ending where tau-hat least expects
+    s, a = map(int, np.argwhere((own >= 1) & ~before)[0])
+    likely = learner.model.state_transition_probs(np.full(mdp.n_states, s),
+                                                  np.full(mdp.n_states, a),
+                                                  np.arange(mdp.n_states))
+    unlikely = int(np.argmin(likely))
+    for _ in range(int(own[s, a]) + 1):
+        learner.stats.add_observer(s, a, unlikely)
+    own = own_counts(learner)
+    after = contradicted_rows(learner, own)
+    assert after[s, a] and (after == _contradicted_reference(learner, own)).all()
+    # the planner plans a known row on the observer's own counts, and pi-hat^m guides no tie
+    # on a contradicted one
+    inputs = RewardInformedPlanner(mdp.rewards, mdp.gamma, m_known=1.0).inputs(learner)
+    assert inputs["known"][s, a] and not inputs["guided"][s, a]
+    assert unlikely in inputs["next_states"][s, a][inputs["probs"][s, a] > 0.5]
+    assert (inputs["guided"] <= inputs["known"] & ~after).all()
 
 
 @pytest.mark.parametrize("factored", [False, True])
