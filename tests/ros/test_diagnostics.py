@@ -64,8 +64,10 @@ def test_learner_statuses_warn_on_gaps_and_rejections_and_error_when_a_stream_st
     assert spin_until(executor, lambda: mentor.get_subscription_count() >= 1, 20, nodes.alive)
     for step in range(6):
         mentor.publish(contract.encode_mentor_state(step, step == 0, step))
-    first_fit = statuses.wait_for(executor, fit, nodes.alive)
-    assert (first_fit["fit"], first_fit["T"]) == (1, 5)
+    # (the estimate before any data goes out as fit 0, heard or not, depending on when this
+    # node's subscription matched)
+    first_fit = statuses.wait_for(executor, fit, nodes.alive, text="fit 1 ")
+    assert (first_fit["fit"], first_fit["T"]) == (1, 5), first_fit
     mentor.publish(contract.encode_mentor_state(9, False, 9))       # steps 6..8 lost: a gap
     gap = statuses.wait_for(executor, learner, nodes.alive, WARN, "mentor_gaps +1")
     assert gap["mentor_gaps"] == 1
