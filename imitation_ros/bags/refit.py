@@ -31,7 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from imitation_ros import messages
-from imitation_ros.settings import ESTIMATE_SETTINGS
+from imitation_ros.settings import ESTIMATE_SETTINGS, OBSERVATION_SETTINGS
 from imitation_ros.bags.reader import BagError
 from imitation_ros.errors import UserError
 
@@ -79,12 +79,14 @@ def run_settings(path, recorded, given: dict, model: str):
     live learner's (the refit is then checked against its recorded fits) and whether the true
     world is known (errors are then reported against it).
 
-    ``given``: the settings of :data:`ESTIMATE_SETTINGS` set on the command line (name -> value,
-    None = not given; ``model`` may be "both", ``map_file`` "" for the shipped FlagWorld). They
-    replace the ``recorded`` run's own (the refit is then the live learner's only if they equal
-    them); a bag without recorded settings (``recorded`` None) needs every one given, as a refit
-    with any other value than the live learner's is another estimate: a UserError names those
-    missing. Its world (slip, gamma, the observer's epsilon) is unknown: no errors."""
+    ``given``: the settings of :data:`ESTIMATE_SETTINGS` and :data:`OBSERVATION_SETTINGS` set on
+    the command line (name -> value, None = not given; ``model`` may be "both", ``map_file`` ""
+    for the shipped FlagWorld). They replace the ``recorded`` run's own (the refit is then the
+    live learner's only if they equal them); a bag without recorded settings (``recorded`` None)
+    needs every one of ESTIMATE_SETTINGS given, as a refit with any other value than the live
+    learner's is another estimate: a UserError names those missing. Its sensor is the one given
+    (the exact mentor/state by default: :func:`refit` names the flags when the bag has only
+    frames). Its world (slip, gamma, the observer's epsilon) is unknown: no errors."""
     from dataclasses import replace
 
     from imitation_ros import settings
@@ -106,7 +108,7 @@ def run_settings(path, recorded, given: dict, model: str):
         protocol = ProtocolConfig(map_text=grid.text, step=given["refit_every"],
                                   seed=given["seed"], t_max=0, em=em)
         config = RunConfig(protocol, model=model, mode=given["mode"], run=given["run"],
-                           map_file=given["map_file"])
+                           map_file=given["map_file"], **_given_sensor(given))
         return config, given["model"] == model, False
     given = {**given, "model": model}
     protocol = recorded.protocol
@@ -118,10 +120,16 @@ def run_settings(path, recorded, given: dict, model: str):
                                            (("seed", "seed"), ("step", "refit_every"))
                                            if given.get(name) is not None})
     config = replace(recorded, protocol=protocol, **{
-        name: given[name] for name in ("model", "mode", "run") if given.get(name) is not None})
+        name: given[name] for name in ("model", "mode", "run") if given.get(name) is not None},
+        **_given_sensor(given))
     if given.get("map_file") is not None:
         config = replace(config, map_file=given["map_file"])
     return config, config == recorded, True
+
+
+def _given_sensor(given: dict) -> dict:
+    """The RunConfig fields of the sensor settings given on the command line."""
+    return {name: given[name] for name in OBSERVATION_SETTINGS if given.get(name) is not None}
 
 
 def _grid(map_file: str):
@@ -162,8 +170,12 @@ def refit(reader, config, namespace: str = "", live: bool = True,
                                  ("policy", POLICY), ("dynamics", DYNAMICS),
                                  ("diagnostics", DIAGNOSTICS))}
     if topics["mentor"] is None:
+        frames = not sensed and find_topic(reader, MENTOR_OBSERVATION, namespace) is not None
         raise UserError(f"{reader.path}: no {mentor_topic} topic (it has "
-                        f"{', '.join(sorted(reader.topics)) or 'no topics'})")
+                        f"{', '.join(sorted(reader.topics)) or 'no topics'})" + (
+                            f"; for the {MENTOR_OBSERVATION} frames of a learner that saw the "
+                            "mentor through a sensor, give --observation, --noise and --dropout "
+                            "as it ran" if frames else ""))
     session = LearnerSession(**session_settings(config, evaluate))
     recorded = recorded_outputs(reader, topics, session) if live else {}
     last_fit = recorded["fits"][-1]["fit"] if recorded.get("fits") else None

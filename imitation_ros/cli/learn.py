@@ -18,7 +18,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
                       help="model to fit (default: the recorded run's)")
     settings.add_flag(parser, "map_file", type=str, default=None,
                       help="map file, '' = the shipped FlagWorld (default: the recorded run's)")
-    for name in settings.ESTIMATE_SETTINGS:
+    for name in (*settings.ESTIMATE_SETTINGS, *settings.OBSERVATION_SETTINGS):
         if name not in ("model", "map_file"):
             setting = settings.get(name)
             settings.add_flag(parser, name, default=None,
@@ -47,7 +47,8 @@ def run(args) -> int:
     reader = open_bag(args.bag)      # a bad bag is a BagError, a UserError: one line, exit 2
     recorded = (run_config_file(args.run_config) if args.run_config else
                 recorded_config(reader))
-    given = {name: getattr(args, name) for name in settings.ESTIMATE_SETTINGS}
+    given = {name: getattr(args, name)
+             for name in (*settings.ESTIMATE_SETTINGS, *settings.OBSERVATION_SETTINGS)}
     models = (["unfactored", "factored"] if args.model == "both" else
               [args.model or (recorded.model if recorded else None)])
     results = {}

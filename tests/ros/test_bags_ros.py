@@ -14,6 +14,7 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 from std_msgs.msg import Int64MultiArray, String
 
+from imitation_ros import settings
 from imitation_ros.bags import BagReader, BagWriter, type_hash, type_name_of
 from imitation_ros.bags.format import METADATA_RECORD
 from imitation_ros.bags.refit import dynamics_from_json, policy_from_json, refit
@@ -22,7 +23,7 @@ from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import spin_until
-from support.bag_support import rosbags_convert
+from support.bag_support import rosbags_convert, settings_flags
 from support.ros_support import node_command, params_file
 
 pytestmark = pytest.mark.ros
@@ -238,10 +239,11 @@ def test_replaying_into_a_live_em_learner_equals_learn(protocol_bag, nodes, moni
     assert nodes.stop("em_learner") == 0
 
 
-def recorded_sensed_bag(path, run_config: RunConfig):
+def recorded_sensed_bag(path, run_config: RunConfig, with_settings: bool = True):
     """The sensed batch protocol (the mentor through ``run_config``'s sensor), its learner's
     input recorded as the nodes publish it: mentor/observation frames (missed ones as not
-    detected) and observer/experience; returns the run."""
+    detected) and observer/experience, and (``with_settings``) the run's settings; returns the
+    run."""
     from geometry_msgs.msg import PoseWithCovarianceStamped
 
     from imitation_ros.domain.sensor import observation_frame
@@ -278,7 +280,8 @@ def recorded_sensed_bag(path, run_config: RunConfig):
     run.learner.observe_observer = observer
     run.run_all()
     with BagWriter(path) as writer:
-        writer.add_metadata(METADATA_RECORD, {"config": run_config.to_json()})
+        if with_settings:
+            writer.add_metadata(METADATA_RECORD, {"config": run_config.to_json()})
         writer.add_topic("/mentor/observation", type_name_of(PoseWithCovarianceStamped),
                          [contract.STREAM_QOS])
         writer.add_topic("/observer/experience", type_name_of(Int64MultiArray),
@@ -312,3 +315,22 @@ def test_a_bag_of_sensor_frames_is_learned_and_replayed_as_the_live_learner_saw_
                       np.array_equal(node.policy, policy_from_json(expected["pi_hat"]).dense()),
                       10)
     assert nodes.stop("em_learner") == 0
+
+
+def test_learn_takes_the_sensor_from_flags_for_a_bag_of_frames_without_settings(tmp_path, capsys):
+    """A bag of frames that lost the run's settings: learn names the sensor flags, and with them
+    (and the estimate's settings) equals the sensed learner fed directly."""
+    run_config = RunConfig(ProtocolConfig(t_max=200, step=100, seed=4), model="factored",
+                           observation_model="pose", observation_noise=0.5,
+                           observation_dropout=0.2)
+    path = tmp_path / "bag"
+    run = recorded_sensed_bag(path, run_config, with_settings=False)
+    estimate_flags = settings_flags(run_config)[:2 * len(settings.ESTIMATE_SETTINGS)]
+    assert main(["learn", str(path), *estimate_flags]) == 2
+    assert "give --observation, --noise and --dropout as it ran" in capsys.readouterr().err
+    out = tmp_path / "estimates.json"
+    assert main(["learn", str(path), *settings_flags(run_config), "--out", str(out)]) == 0
+    refitted = json.loads(out.read_text())["models"]["factored"]
+    assert refitted["fits"] == run.learner.fits == 2
+    np.testing.assert_array_equal(policy_from_json(refitted["pi_hat"]).dense(),
+                                  run.learner.pi_hat)

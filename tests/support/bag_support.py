@@ -26,17 +26,18 @@ LIVE_TOPICS = {"mentor": "/mentor/state", "observer": "/observer/experience",
 
 
 def settings_flags(config: RunConfig | None = None) -> list[str]:
-    """The `imitation-ros learn` flags giving every setting the learner's estimates depend on,
-    ``config``'s (a run on the shipped map) or the table's defaults: what a bag without
-    recorded settings needs."""
+    """The `imitation-ros learn` flags giving every setting the learner's estimates depend on
+    (its sensor's too), ``config``'s (a run on the shipped map) or the table's defaults: what a
+    bag without recorded settings needs."""
     values = {} if config is None else {
         "model": config.model, "mode": config.mode, "seed": config.protocol.seed,
         "run": config.run, "refit_every": config.protocol.step, "map_file": config.map_file,
         "em_n_iter": config.protocol.em.n_iter, "em_tol": config.protocol.em.tol,
         "tau_prior": config.protocol.em.tau_prior, "pi_prior": config.protocol.em.pi_prior,
-        "em_init": config.protocol.em.init}
+        "em_init": config.protocol.em.init,
+        **{name: getattr(config, name) for name in settings.OBSERVATION_SETTINGS}}
     flags = []
-    for name in settings.ESTIMATE_SETTINGS:
+    for name in (*settings.ESTIMATE_SETTINGS, *settings.OBSERVATION_SETTINGS):
         flags += [settings.get(name).cli_flag, str(values.get(name, settings.default(name)))]
     return flags
 
