@@ -79,6 +79,15 @@ class GridMap:
     def n_flags(self) -> int:
         return len(self.flags)
 
+    @property
+    def n_masks(self) -> int:
+        """The flag sets a location can hold: a state is ``location * n_masks + mask``."""
+        return 1 << self.n_flags
+
+    @property
+    def n_states(self) -> int:
+        return self.n_locations * self.n_masks
+
     def location_index(self) -> np.ndarray:
         """int [rows, cols]: the location of each open cell, -1 for walls."""
         index = np.full(self.walls.shape, -1, dtype=np.int64)

@@ -190,7 +190,7 @@ class FlagWorldMDP:
 
     @property
     def n_masks(self) -> int:
-        return 1 << self.n_flags
+        return self.grid.n_masks
 
     @property
     def n_locations(self) -> int:
@@ -198,7 +198,7 @@ class FlagWorldMDP:
 
     @property
     def n_states(self) -> int:
-        return self.n_locations * self.n_masks
+        return self.grid.n_states
 
     @property
     def n_actions(self) -> int:

@@ -96,7 +96,7 @@ class Sensor:
     # -- sizes and the state encoding ----------------------------------------------------------
     @property
     def n_masks(self) -> int:
-        return 1 << self.grid.n_flags
+        return self.grid.n_masks
 
     @property
     def n_locations(self) -> int:
@@ -104,7 +104,7 @@ class Sensor:
 
     @property
     def n_states(self) -> int:
-        return self.n_locations * self.n_masks
+        return self.grid.n_states
 
     def position(self, state: int) -> tuple[float, float]:
         """The centre (x, y) of the state's cell in the ``map`` frame."""

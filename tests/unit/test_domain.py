@@ -20,7 +20,8 @@ def mdp():
 def test_flagworld_layout(mdp):
     grid = mdp.grid
     assert grid.shape == (6, 7)
-    assert grid.n_locations == 33 and grid.n_flags == 3 and mdp.n_states == 264
+    assert grid.n_locations == 33 and grid.n_flags == 3 and grid.n_masks == 8
+    assert grid.n_states == mdp.n_states == mdp.factoring().n_states == 264
     assert grid.start == (0, 0) and grid.goal == (0, 6)
     assert grid.flags == ((0, 2), (4, 6), (5, 0))
 
