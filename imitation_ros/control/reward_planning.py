@@ -33,6 +33,11 @@ from imitation_ros.control.planning import TabularMDP, value_iteration
 
 #: Relative tolerance of "as good as the best" between Q-values.
 Q_TIE_RTOL = 1e-9
+#: Once learning stops: pi-hat^m's greedy action of a guided pair is taken when its planned Q is
+#: within this relative tolerance of the best. The plan's known rows are the observer's own few
+#: counts (m of them), so two routes of nearly equal value are ranked by sampling noise, while
+#: pi-hat^m chose among them from the mentor's many transitions (docs/model.md, "ParamImit+R").
+GUIDE_RTOL = 0.005
 
 
 def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarray,
@@ -51,14 +56,19 @@ def planning_model(next_states: np.ndarray, probs: np.ndarray, rewards: np.ndarr
     return TabularMDP(next_states, probs, planned_rewards, gamma)
 
 
-def plan_policy(q: np.ndarray, pi_hat: np.ndarray, guided: np.ndarray | None = None
-                ) -> np.ndarray:
+def _near_best(q: np.ndarray, rtol: float) -> np.ndarray:
+    """[S, A]: the pairs whose Q is within ``rtol`` (relative to the row's scale) of the best."""
+    return q >= q.max(axis=1, keepdims=True) - rtol * (1 + np.abs(q).max(axis=1, keepdims=True))
+
+
+def plan_policy(q: np.ndarray, pi_hat: np.ndarray, guided: np.ndarray | None = None,
+                guide_rtol: float = Q_TIE_RTOL) -> np.ndarray:
     """[S, A] uniform over argmax_a Q(s, a), narrowed to pi-hat^m's greedy set where the two
     meet among the ``guided`` pairs [S, A] (default all; the matrix the observer's
-    epsilon-greedy acts around)."""
-    best = q >= q.max(axis=1, keepdims=True) - Q_TIE_RTOL * (1 + np.abs(q).max(axis=1,
-                                                                               keepdims=True))
-    preferred = best & greedy_sets(pi_hat)
+    epsilon-greedy acts around). With ``guide_rtol`` above the tie tolerance, a guided greedy
+    pair of pi-hat^m is taken when its Q is within ``guide_rtol`` of the best."""
+    best = _near_best(q, Q_TIE_RTOL)
+    preferred = _near_best(q, max(guide_rtol, Q_TIE_RTOL)) & greedy_sets(pi_hat)
     if guided is not None:
         preferred &= np.asarray(guided, dtype=bool)
     chosen = np.where(preferred.any(axis=1, keepdims=True), preferred, best)
@@ -67,7 +77,8 @@ def plan_policy(q: np.ndarray, pi_hat: np.ndarray, guided: np.ndarray | None = N
 
 def reward_informed_policy(next_states, probs, rewards, known, tried, support, pi_hat,
                            gamma: float, r_max: float, tol: float = 1e-8,
-                           guided: np.ndarray | None = None) -> np.ndarray:
+                           guided: np.ndarray | None = None,
+                           guide_rtol: float = Q_TIE_RTOL) -> np.ndarray:
     """[S, A]: ParamImit+R's policy, :func:`plan_policy` of the optimal Q of
     :func:`planning_model`."""
     model = planning_model(np.asarray(next_states), np.asarray(probs, dtype=float),
@@ -75,4 +86,4 @@ def reward_informed_policy(next_states, probs, rewards, known, tried, support, p
                            np.asarray(tried, dtype=bool), np.asarray(support, dtype=bool),
                            gamma, r_max)
     _, q, _ = value_iteration(model, tol=tol)
-    return plan_policy(q, pi_hat, guided)
+    return plan_policy(q, pi_hat, guided, guide_rtol)

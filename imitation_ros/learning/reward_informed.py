@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from imitation_ros.control.exploration import greedy_sets
-from imitation_ros.control.reward_planning import reward_informed_policy
+from imitation_ros.control.reward_planning import GUIDE_RTOL, Q_TIE_RTOL, reward_informed_policy
 from imitation_ros.learning.learner import ImitationLearner
 
 
@@ -165,6 +165,8 @@ class RewardInformedPlanner:
 
     def policy(self, learner: ImitationLearner, explore: bool = True) -> np.ndarray:
         """[S, A]: the policy the observer acts around (uniform over its chosen actions);
-        ``explore`` False: without the optimism (for an observer that learns no more)."""
+        ``explore`` False: for an observer that learns no more, without the optimism and with
+        pi-hat^m's guided choice kept where the plan's Q is within ``GUIDE_RTOL`` of the best."""
         return reward_informed_policy(**self.inputs(learner, explore), gamma=self.gamma,
-                                      r_max=self.r_max)
+                                      r_max=self.r_max,
+                                      guide_rtol=Q_TIE_RTOL if explore else GUIDE_RTOL)

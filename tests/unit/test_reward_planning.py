@@ -10,6 +10,7 @@ from imitation_ros.config import PlanSettings, ProtocolConfig
 from imitation_ros.control.mentor import Mentor
 from imitation_ros.control.planning import evaluate_policy, value_iteration
 from imitation_ros.control.reward_planning import (
+    GUIDE_RTOL,
     plan_policy,
     planning_model,
     reward_informed_policy,
@@ -75,6 +76,19 @@ def test_ties_follow_the_mentor_estimate_only_in_the_guided_states():
                                     pi_hat, 0.9, r_max=5.0, guided=guided)
     assert policy[1].tolist() == [0.5, 0.5]
     assert policy[2].tolist() == [0.0, 1.0]             # known: the plan decides, not the ties
+
+
+def test_a_frozen_plan_keeps_the_mentors_action_within_the_guide_tolerance():
+    """Two routes of nearly equal planned value: by default the plan's (noisy) best decides;
+    with ``guide_rtol`` pi-hat^m's greedy action is kept where it is guided and within the
+    tolerance of the best, and not where it is further off or not guided."""
+    q = np.array([[10.0, 10.0 - 0.5 * GUIDE_RTOL * 11], [10.0, 10.0 - 2 * GUIDE_RTOL * 11],
+                  [10.0, 10.0 - 0.5 * GUIDE_RTOL * 11]])
+    pi_hat = np.tile([0.1, 0.9], (3, 1))                 # the mentor's estimate prefers action 1
+    guided = np.array([[True, True], [True, True], [True, False]])
+    assert plan_policy(q, pi_hat, guided).tolist() == [[1.0, 0.0]] * 3
+    assert plan_policy(q, pi_hat, guided, guide_rtol=GUIDE_RTOL).tolist() == [
+        [0.0, 1.0], [1.0, 0.0], [1.0, 0.0]]
 
 
 def test_untried_rewards_off_the_support_count_as_zero():
