@@ -201,3 +201,25 @@ def flagworld() -> GridMap:
     """The FlagWorld maze of the paper (Dearden, Friedman & Russell 1998): 6x7, 33 cells,
     3 flags."""
     return load_map(builtin_map_path("flagworld"))
+
+
+class OnGrid:
+    """The sizes of what is built on a map (``self.grid``): the MDP, a sensor."""
+
+    grid: GridMap
+
+    @property
+    def n_flags(self) -> int:
+        return self.grid.n_flags
+
+    @property
+    def n_masks(self) -> int:
+        return self.grid.n_masks
+
+    @property
+    def n_locations(self) -> int:
+        return self.grid.n_locations
+
+    @property
+    def n_states(self) -> int:
+        return self.grid.n_states

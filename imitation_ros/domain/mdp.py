@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import sparse
 
-from imitation_ros.domain.gridmap import ACTION_NAMES, GridMap
+from imitation_ros.domain.gridmap import ACTION_NAMES, GridMap, OnGrid
 
 N_ACTIONS = len(ACTION_NAMES)
 #: Outcomes per (state, action): intended move, then the two perpendicular slips.
@@ -159,7 +159,7 @@ class LocationFactoring:
 
 
 @dataclass(frozen=True)
-class FlagWorldMDP:
+class FlagWorldMDP(OnGrid):
     """The true MDP of a map. Transitions are kept as three outcomes per (state, action)."""
 
     grid: GridMap
@@ -183,23 +183,7 @@ class FlagWorldMDP:
         object.__setattr__(self, "probs", probs)
         object.__setattr__(self, "rewards", rewards)
 
-    # -- the state encoding ------------------------------------------------------------------
-    @property
-    def n_flags(self) -> int:
-        return self.grid.n_flags
-
-    @property
-    def n_masks(self) -> int:
-        return self.grid.n_masks
-
-    @property
-    def n_locations(self) -> int:
-        return self.grid.n_locations
-
-    @property
-    def n_states(self) -> int:
-        return self.grid.n_states
-
+    # -- the state encoding (sizes: OnGrid) ---------------------------------------------------
     @property
     def n_actions(self) -> int:
         return N_ACTIONS

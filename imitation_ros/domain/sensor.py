@@ -44,7 +44,7 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 from scipy import optimize, special
 
-from imitation_ros.domain.gridmap import ACTION_OFFSETS, GridMap
+from imitation_ros.domain.gridmap import ACTION_OFFSETS, GridMap, OnGrid
 from imitation_ros.messages import CELL_VARIANCE, ObservationFrame, cell_centre
 from imitation_ros.settings import OBSERVATION_MODELS
 
@@ -69,7 +69,7 @@ class Pose(NamedTuple):
 
 
 @dataclass(frozen=True, eq=False)
-class Sensor:
+class Sensor(OnGrid):
     """The map's geometry the models share; a subclass defines the noise. ``n_masks`` flag sets
     per location (states are ``location * n_masks + mask``, as in :mod:`.mdp`)."""
 
@@ -93,19 +93,7 @@ class Sensor:
         object.__setattr__(self, "centres", centres)
         object.__setattr__(self, "neighbours", tuple(neighbours))
 
-    # -- sizes and the state encoding ----------------------------------------------------------
-    @property
-    def n_masks(self) -> int:
-        return self.grid.n_masks
-
-    @property
-    def n_locations(self) -> int:
-        return self.grid.n_locations
-
-    @property
-    def n_states(self) -> int:
-        return self.grid.n_states
-
+    # -- the state encoding (sizes: OnGrid) -----------------------------------------------------
     def position(self, state: int) -> tuple[float, float]:
         """The centre (x, y) of the state's cell in the ``map`` frame."""
         x, y = self.centres[int(state) // self.n_masks]
