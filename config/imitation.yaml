@@ -47,6 +47,7 @@
     tau_prior: 0.001
     pi_prior: 0.01
     em_init: "random"
+    em_warm_start: true
     dynamics_every: 0
     evaluate: false
     max_step_jump: 100000

@@ -33,6 +33,7 @@ PROTOCOL_PARAMETERS = {
     "value_tol": "value_tol", "epsilon.start": "epsilon_start", "epsilon.end": "epsilon_end",
     "epsilon.half_life": "epsilon_half_life", "em.n_iter": "em_n_iter", "em.tol": "em_tol",
     "em.tau_prior": "tau_prior", "em.pi_prior": "pi_prior", "em.init": "em_init",
+    "em.warm_start": "em_warm_start",
     "plan.policy": "observer_policy", "plan.m_known": "plan_known",
     "plan.support_visits": "plan_support",
 }
@@ -69,6 +70,7 @@ class EMSettings:
     tau_prior: float = _default("tau_prior")
     pi_prior: float = _default("pi_prior")
     init: str = _default("em_init")
+    warm_start: bool = _default("em_warm_start")
 
     def __post_init__(self):
         _check_fields(self, "em")

@@ -47,7 +47,7 @@ OBSERVATION_MODELS = ("exact", "cell", "location", "pose")
 #: The settings the learner's estimates depend on (the rest evaluate them, pace or record the
 #: run): what an offline refit (`imitation-ros learn`) must know to equal the live learner.
 ESTIMATE_SETTINGS = ("model", "mode", "seed", "run", "refit_every", "map_file", "em_n_iter",
-                     "em_tol", "tau_prior", "pi_prior", "em_init")
+                     "em_tol", "tau_prior", "pi_prior", "em_init", "em_warm_start")
 #: The sensor's settings (the learner's estimates depend on the first, second and fourth too;
 #: an offline refit takes them from the run's recorded settings).
 OBSERVATION_SETTINGS = ("observation_model", "observation_noise", "observation_dropout",
@@ -236,6 +236,8 @@ SETTINGS: tuple[Setting, ...] = (
        high=1e6, fixed=_EM_FIXED),
     _s("em_init", "random", "random or prior initialisation of each fit", ("em_learner",),
        choices=("random", "prior"), fixed=_EM_FIXED),
+    _s("em_warm_start", True, "each refit also runs EM from the previous fit's estimate and "
+       "keeps the fit with the higher log posterior", ("em_learner",), fixed=_EM_FIXED),
     _s("dynamics_every", 0, "publish learner/dynamics every this many fits too (0 = only at "
        "shutdown; unfactored it is S x A x S doubles)", ("em_learner",), low=0,
        writable=("em_learner",), takes_effect="from the next fit on"),

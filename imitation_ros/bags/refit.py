@@ -32,6 +32,7 @@ from tqdm import tqdm
 
 from imitation_ros import messages
 from imitation_ros.settings import ESTIMATE_SETTINGS, OBSERVATION_SETTINGS
+from imitation_ros.config import PROTOCOL_PARAMETERS
 from imitation_ros.bags.reader import BagError
 from imitation_ros.errors import UserError
 
@@ -139,8 +140,8 @@ def _grid(map_file: str):
 
 
 #: EMSettings' fields and their settings.
-_EM_FIELDS = {"n_iter": "em_n_iter", "tol": "em_tol", "tau_prior": "tau_prior",
-              "pi_prior": "pi_prior", "init": "em_init"}
+_EM_FIELDS = {path.removeprefix("em."): name for path, name in PROTOCOL_PARAMETERS.items()
+              if path.startswith("em.")}
 
 
 def find_topic(reader, name: str, namespace: str = "") -> str | None:

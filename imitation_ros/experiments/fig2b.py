@@ -44,7 +44,7 @@ from imitation_ros.errors import UserError
 from imitation_ros.experiments import tuned
 from imitation_ros.experiments.dispatch import Backend
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.experiments.summary import mean_interval
+from imitation_ros.experiments.summary import mean_interval, paired_difference, with_holm
 from imitation_ros.seeding import component_rng
 
 #: ParamImit and ParamImit+R: method id -> the core's ImitationRun model and the protocol
@@ -278,41 +278,15 @@ def comparisons(entries: dict) -> dict:
     return {ref: paired_comparisons(entries, ref) for ref in COMPARED_WITH if ref in entries}
 
 
-def holm(p_values) -> np.ndarray:
-    """Holm's step-down adjustment of p-values (controls the family-wise error rate)."""
-    p = np.asarray(p_values, dtype=float)
-    order = np.argsort(p)
-    scaled = (len(p) - np.arange(len(p))) * p[order]
-    adjusted = np.empty_like(p)
-    adjusted[order] = np.minimum(1.0, np.maximum.accumulate(scaled))
-    return adjusted
-
-
 def paired_comparisons(entries: dict, reference: str, alpha: float = 0.05) -> dict:
     """Each method's phase-2 metric against ``reference``'s, paired by run (run r of every
     method has the same seeded streams): mean difference (method - reference), its 95%
     interval, the two-sided paired t-test's p-value and Holm's adjustment over the family."""
-    from scipy import stats
-
-    base = np.asarray(entries[reference]["runs"]["phase2"])
-    others = [m for m in entries if m != reference]
-    out, p_values = {}, []
-    for method in others:
-        diff = np.asarray(entries[method]["runs"]["phase2"]) - base
-        if len(diff) > 1 and np.ptp(diff) > 0:
-            p = float(stats.ttest_rel(np.asarray(entries[method]["runs"]["phase2"]), base).pvalue)
-        else:
-            p = 1.0 if len(diff) < 2 or not np.any(diff) else 0.0
-        interval = mean_interval(diff)
-        out[method] = {"difference": interval["mean"][0], "lo": interval["lo"][0],
-                       "hi": interval["hi"][0], "p": p}
-        p_values.append(p)
-    for method, adjusted in zip(others, holm(p_values) if p_values else []):
-        verdict = "same" if adjusted >= alpha else (
-            "better" if out[method]["difference"] > 0 else "worse")
-        out[method].update(p_holm=float(adjusted), verdict=verdict)
+    base = entries[reference]["runs"]["phase2"]
+    out = {method: paired_difference(entries[method]["runs"]["phase2"], base)
+           for method in entries if method != reference}
     return {"test": "paired t-test over runs, two-sided, Holm-corrected", "alpha": alpha,
-            "methods": out}
+            "methods": with_holm(out, alpha)}
 
 
 # -- command line ---------------------------------------------------------------------------

@@ -15,7 +15,8 @@ observations:
 The metrics at T = t_max, mean and 95% interval over runs: V(start) of the observer's policy
 around the estimate over the mentor's V*(start) (``value_start_ratio``), the pi^m error on the
 states the mentor truly visited (``pi_error_visited``) and the tau error over all pairs
-(``tau_error``).
+(``tau_error``). The two learners share each run's seeded streams, so ``paired`` compares
+them run by run (:func:`paired_tests`).
 """
 
 from __future__ import annotations
@@ -32,7 +33,13 @@ from imitation_ros.control.mentor import Mentor
 from imitation_ros.domain.sensor import make_sensor
 from imitation_ros.experiments.fig2a import config_from_args
 from imitation_ros.experiments.protocol import ImitationRun
-from imitation_ros.experiments.summary import em_fits, mean_interval, write_outputs
+from imitation_ros.experiments.summary import (
+    em_fits,
+    mean_interval,
+    paired_difference,
+    with_holm,
+    write_outputs,
+)
 from imitation_ros.learning.evaluation import mean_over, policy_errors
 from imitation_ros.seeding import component_rng
 
@@ -40,6 +47,8 @@ LEARNERS = ("naive", "aware")
 METRICS = ("value_start_ratio", "pi_error_visited", "tau_error", "impossible", "fit_seconds")
 #: per run, summed over runs rather than averaged: the EM fits and how many converged
 FIT_COUNTS = ("fits", "converged")
+#: the metrics each record keeps run by run, and the paired tests compare
+PAIRED_METRICS = ("value_start_ratio", "pi_error_visited")
 
 
 class SensedRun(ImitationRun):
@@ -125,12 +134,31 @@ def run_experiment(config: ProtocolConfig, observation: str, noises, dropouts, m
             interval = mean_interval([[r[name]] for r in results])
             record[name] = {key: values[0] for key, values in interval.items()}
         record["em_fits"] = em_fits(results)
+        # run r of both learners shares its seeded streams: kept for the paired tests
+        record["runs"] = {name: [r[name] for r in results] for name in PAIRED_METRICS}
         records.append(record)
     return {"config": {**config.to_dict(), "observation": observation, "noise": list(noises),
                        "dropout": list(dropouts), "models": list(models), "runs": runs},
             "mentor_value_start": float(mentor.values[mdp.start_state]),
             "em_fits": em_fits([r["em_fits"] for r in records]),
-            "results": records}
+            "results": records, "paired": paired_tests(records)}
+
+
+def paired_tests(records: list[dict], alpha: float = 0.05) -> list[dict]:
+    """Aware against naive on each metric of :data:`PAIRED_METRICS`, run by run, at every
+    (noise, dropout, model) where the sensor is noisy or drops frames (without either the two
+    learners are the same): the mean difference aware - naive, its 95% interval, the paired
+    t-test's p-value and Holm's adjustment over the cells (one family per metric)."""
+    by_cell = {(r["noise"], r["dropout"], r["model"], r["learner"]): r for r in records}
+    cells = [cell[:3] for cell in by_cell if cell[3] == "aware" and (cell[0] or cell[1])]
+    out = [{"noise": noise, "dropout": dropout, "model": model} for noise, dropout, model in cells]
+    for metric in PAIRED_METRICS:
+        family = {cell: paired_difference(by_cell[(*cell, "aware")]["runs"][metric],
+                                          by_cell[(*cell, "naive")]["runs"][metric])
+                  for cell in cells}
+        for entry, tested in zip(out, with_holm(family, alpha).values()):
+            entry[metric] = tested
+    return out
 
 
 def main(args) -> int:
@@ -162,4 +190,17 @@ def summary_table(results: dict) -> str:
                      f"{cell(r['value_start_ratio'])} | {cell(r['pi_error_visited'])} | "
                      f"{cell(r['tau_error'])} | {r['impossible']['mean']:.0f} | "
                      f"{100 * r['em_fits']['converged_share']:.0f}% |")
+    paired = results.get("paired") or []
+    if paired:
+        lines += ["", f"| {noise_name} | dropout | model | aware - naive, V(start)/V* | "
+                  "Holm p | aware - naive, π error | Holm p |", "|---|---|---|---|---|---|---|"]
+
+        def difference(c):
+            return (f"{c['difference']:+.3f} [{c['lo']:+.3f}, {c['hi']:+.3f}] | "
+                    f"{c['p_holm']:.2g} ({c['verdict']})")
+
+        for p in paired:
+            lines.append(f"| {p['noise']} | {p['dropout']} | {p['model']} | "
+                         f"{difference(p['value_start_ratio'])} | "
+                         f"{difference(p['pi_error_visited'])} |")
     return "\n".join(lines)

@@ -25,6 +25,45 @@ def mean_interval(samples, axis: int = 0, confidence: float = 0.95) -> dict[str,
     return {"mean": _clean(mean), "lo": _clean(mean - half), "hi": _clean(mean + half)}
 
 
+def paired_difference(values, reference) -> dict:
+    """``values - reference``, paired by run (run r of both has the same seeded streams): the
+    mean difference, its 95% interval and the two-sided paired t-test's p-value (1 when the
+    differences are all zero or there is one run, 0 when they are all the same non-zero)."""
+    values, reference = np.asarray(values, dtype=float), np.asarray(reference, dtype=float)
+    diff = values - reference
+    if len(diff) > 1 and np.ptp(diff) > 0:
+        p = float(stats.ttest_rel(values, reference).pvalue)
+    else:
+        p = 1.0 if len(diff) < 2 or not np.any(diff) else 0.0
+    interval = mean_interval(diff)
+    return {"difference": interval["mean"][0], "lo": interval["lo"][0],
+            "hi": interval["hi"][0], "p": p}
+
+
+def holm(p_values) -> np.ndarray:
+    """Holm's step-down adjustment of p-values (controls the family-wise error rate)."""
+    p = np.asarray(p_values, dtype=float)
+    order = np.argsort(p)
+    scaled = (len(p) - np.arange(len(p))) * p[order]
+    adjusted = np.empty_like(p)
+    adjusted[order] = np.minimum(1.0, np.maximum.accumulate(scaled))
+    return adjusted
+
+
+def with_holm(comparisons: dict, alpha: float = 0.05) -> dict:
+    """``comparisons`` (name -> :func:`paired_difference`) with Holm's adjustment over them
+    all (``p_holm``) and a verdict: "better" or "worse" (the difference's sign) where the
+    adjusted p is below ``alpha``, else "same"."""
+    names = list(comparisons)
+    adjusted = holm([comparisons[n]["p"] for n in names]) if names else []
+    out = {}
+    for name, p in zip(names, adjusted):
+        c = comparisons[name]
+        verdict = "same" if p >= alpha else ("better" if c["difference"] > 0 else "worse")
+        out[name] = {**c, "p_holm": float(p), "verdict": verdict}
+    return out
+
+
 def em_fits(counts: list[dict]) -> dict:
     """The EM fits of some runs or records (each ``{"fits", "converged"}``) and the share that
     converged before the iteration cap."""

@@ -133,6 +133,18 @@ class _Parameters:
     default: np.ndarray
 
 
+@dataclass(frozen=True)
+class _Run:
+    """The end of EM from one start: its parameters, log-likelihood, objective and monitor, and
+    what the E-step kept of its own (see :meth:`ImitationEM._e_step_state`)."""
+
+    params: _Parameters
+    log_likelihood: float
+    objective: float
+    monitor: ConvergenceMonitor
+    e_step_state: object
+
+
 class _Evidence:
     """The counts laid out for EM: index arrays built once per fit."""
 
@@ -192,11 +204,20 @@ class ImitationEM:
     init : ``"random"`` (responsibilities drawn from a flat Dirichlet, then an M-step) or
         ``"prior"`` (uniform responsibilities; only the observer's data breaks the symmetry).
     random_state : a seed or numpy Generator for the random initialisation.
+    warm_start : with ``fit(..., previous=estimate)``, also run EM from the responsibilities
+        ``previous`` (an earlier fit's ``pi_`` and ``tau_``) gives the new data, and keep
+        whichever of the two fits has the higher objective (the initialisation's fit on a tie).
+        EM from one start can end in a local optimum that attaches the mentor's moves on a state
+        to a wrong action; a refit starting where the last one ended rarely falls back into
+        one, while the fresh start keeps a collapsed probability from locking in
+        (docs/noise.md, "The exact learner's low tail"). ``start_`` says which fit was kept
+        and ``n_iter_total_`` counts both fits' iterations.
     """
 
     def __init__(self, n_states: int, n_actions: int, factoring: LocationFactoring | None = None,
                  n_iter: int = 2000, tol: float = 1e-6, tau_prior: float = 1e-3,
-                 pi_prior: float = 1e-2, init: str = "random", random_state=None):
+                 pi_prior: float = 1e-2, init: str = "random", random_state=None,
+                 warm_start: bool = True):
         if n_iter < 0:
             raise ValueError("n_iter must be >= 0")
         if tol < 0 or tau_prior < 0 or pi_prior < 0:
@@ -208,7 +229,7 @@ class ImitationEM:
         self.n_states, self.n_actions, self.factoring = n_states, n_actions, factoring
         self.n_iter, self.tol, self.init = n_iter, tol, init
         self.tau_prior, self.pi_prior = tau_prior, pi_prior
-        self.random_state = random_state
+        self.random_state, self.warm_start = random_state, warm_start
 
     # -- the two steps -------------------------------------------------------------------------
     # Both work on _Parameters: pi on the visited states, tau at the evidence's keys and rows.
@@ -280,39 +301,81 @@ class ImitationEM:
                                     default.reshape(ev.n_contexts, A))
 
     # -- estimator API -------------------------------------------------------------------------
-    def fit(self, stats: TransitionCounts) -> "ImitationEM":
+    def fit(self, stats: TransitionCounts, previous: "ImitationEM | None" = None) -> "ImitationEM":
+        """EM on ``stats``; with ``previous`` (a fitted estimator) and ``warm_start``, also from
+        ``previous``'s estimate, the better fit kept."""
         self._check_stats(stats)
         started = time.perf_counter()
         ev = _Evidence(stats, self.factoring)
-        return self._fit_evidence(ev, ev.mentor_counts, started)
+        return self._fit_evidence(ev, ev.mentor_counts, started, previous=previous)
 
     def _fit_evidence(self, ev: _Evidence, pair_counts: np.ndarray, started: float,
-                      scale: float | None = None) -> "ImitationEM":
+                      scale: float | None = None,
+                      previous: "ImitationEM | None" = None) -> "ImitationEM":
         """EM on ``ev`` from the initialisation: responsibilities (seeded random or uniform)
         weighted by ``pair_counts`` [J], the (expected) count of each mentor pair, then an
-        M-step. ``scale``: the observations the convergence test divides by (default the
-        evidence's transitions)."""
+        M-step; and from ``previous`` (see ``warm_start``). ``scale``: the observations the
+        convergence test divides by (default the evidence's transitions)."""
         J, A = len(ev.mentor_counts), self.n_actions
         if self.init == "random":
             rng = np.random.default_rng(self.random_state)
             resp = rng.dirichlet(np.ones(A), size=J) if J else np.zeros((0, A))
         else:
             resp = np.full((J, A), 1.0 / A)
-        self.monitor_ = ConvergenceMonitor(
-            self.tol, self.n_iter, scale=ev.n_observations if scale is None else scale)
-        params = self._m_step(ev, pair_counts[:, None] * resp)
-        while True:
-            weighted, ll, objective = self._e_step(ev, params)
-            self.monitor_.report(objective)
-            if self.monitor_.done:
-                break
-            params = self._m_step(ev, weighted)
-        self.pi_, self.tau_ = self._expand(ev, params)
-        self.log_likelihood_, self.objective_ = ll, objective
-        self.n_iter_ = self.monitor_.iter
+        scale = ev.n_observations if scale is None else scale
+        self.start_ = "initialisation"
+        kept = self._em(ev, self._m_step(ev, pair_counts[:, None] * resp), scale)
+        total = kept.monitor.iter
+        if previous is not None and self.warm_start:
+            self._begin_run()
+            weighted, _ = self._mentor_expectations(ev, self._parameters_of(ev, previous))
+            warm = self._em(ev, self._m_step(ev, weighted), scale)
+            total += warm.monitor.iter
+            if warm.objective > kept.objective:
+                kept, self.start_ = warm, "previous"
+        self._end_run(kept.e_step_state)
+        self.monitor_ = kept.monitor
+        self.pi_, self.tau_ = self._expand(ev, kept.params)
+        self.log_likelihood_, self.objective_ = kept.log_likelihood, kept.objective
+        self.n_iter_, self.n_iter_total_ = self.monitor_.iter, total
         self.converged_ = self.monitor_.converged
         self.fit_seconds_ = time.perf_counter() - started
         return self
+
+    def _em(self, ev: _Evidence, params: _Parameters, scale: float) -> "_Run":
+        """EM iterations from ``params`` until the monitor says done."""
+        monitor = ConvergenceMonitor(self.tol, self.n_iter, scale=scale)
+        while True:
+            weighted, ll, objective = self._e_step(ev, params)
+            monitor.report(objective)
+            if monitor.done:
+                break
+            params = self._m_step(ev, weighted)
+        return _Run(params, ll, objective, monitor, self._e_step_state())
+
+    def _parameters_of(self, ev: _Evidence, fitted: "ImitationEM") -> _Parameters:
+        """A fitted estimator's (pi, tau) on the rows and keys of ``ev``."""
+        A, O = self.n_actions, ev.n_outcomes
+        tau = fitted.tau_
+        if (tau.n_contexts, tau.n_actions, tau.n_outcomes) != (ev.n_contexts, A, O) or \
+                fitted.pi_.shape != (self.n_states, A):
+            raise ValueError("the previous estimate is for another model")
+        context, action = np.divmod(ev.rows, A)
+        key_context, key_action = np.divmod(ev.key_row, A)
+        return _Parameters(fitted.pi_[ev.visited],
+                           tau.prob(key_context, key_action, ev.keys % O),
+                           tau.default[context, action])
+
+    # What an E-step keeps of its own between iterations (the observed EM's learned noise): a
+    # fit from a second start begins without it, and the kept fit's is put back.
+    def _e_step_state(self):
+        return None
+
+    def _begin_run(self) -> None:
+        pass
+
+    def _end_run(self, state) -> None:
+        pass
 
     def to_state(self) -> EMState:
         """The fitted results, as copies."""

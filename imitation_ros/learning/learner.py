@@ -207,9 +207,11 @@ class FitReport:
 class ImitationLearner:
     """Accumulates mentor and observer streams and estimates (tau, pi^m) on demand.
 
-    ``em_options`` go to :class:`ImitationEM` (n_iter, tol, tau_prior, pi_prior, init). Every
-    refit starts from a fresh initialisation drawn from ``rng``: warm starts lock in wrong actions,
-    since EM cannot revive a probability that has collapsed to near zero. ``max_step_jump`` is
+    ``em_options`` go to :class:`ImitationEM` (n_iter, tol, tau_prior, pi_prior, init,
+    warm_start). Every refit starts from a fresh initialisation drawn from ``rng`` (a warm start
+    alone would lock in wrong actions, since EM cannot revive a probability that has collapsed to
+    near zero); with ``warm_start`` it also starts from the previous fit's estimate, the fit
+    started just before it, and keeps the better one. ``max_step_jump`` is
     how far ahead of a stream a step counter is believed (:class:`StreamTracker`).
     :meth:`to_state` and :meth:`load_state` hand everything it knows to another learner with the
     same settings.
@@ -237,6 +239,8 @@ class ImitationLearner:
         # the estimate before any data (uniform); bad EM options fail here, not at the first refit
         self.model: ImitationEM = self._estimator(random_state=None).fit(self.stats)
         self.fits = 0
+        # the fit started last, while it is not installed: the next one starts from its estimate
+        self._started: FitJob | None = None
 
     def _estimator(self, random_state) -> ImitationEM:
         return ImitationEM(self.n_states, self.n_actions, factoring=self.factoring,
@@ -357,18 +361,26 @@ class ImitationLearner:
         counts and an estimator seeded from :attr:`rng` now. The learner takes more evidence
         meanwhile; :meth:`finish_fit` installs what the job gives, in the order started."""
         seed = int(self.rng.integers(2 ** 63 - 1))
+        # the estimate a warm start takes: the fit started before this one (the jobs run in
+        # the order started), the installed one, or none before the first fit
+        previous = self._started or (self.model if self.fits else None)
         if self.sensor is None:
-            return FitJob(self._estimator(random_state=seed), self.stats.copy())
-        return FitJob(ObservedImitationEM(self.n_states, self.n_actions, self.sensor,
-                                          factoring=self.factoring, random_state=seed,
-                                          window=self.window, **self.em_options),
-                      self.stats.copy(), self.observations.copy(),
-                      getattr(self.model, "settled_", None))
+            job = FitJob(self._estimator(random_state=seed), self.stats.copy(), previous=previous)
+        else:
+            job = FitJob(ObservedImitationEM(self.n_states, self.n_actions, self.sensor,
+                                             factoring=self.factoring, random_state=seed,
+                                             window=self.window, **self.em_options),
+                         self.stats.copy(), self.observations.copy(),
+                         getattr(self.model, "settled_", None), previous)
+        self._started = job
+        return job
 
     def finish_fit(self, fitted: "Fitted") -> FitReport:
         """Make a finished job's estimate the current one."""
         self.model = fitted.model
         self.fits += 1
+        if self._started is not None and self._started.fitted is fitted:
+            self._started = None
         return fitted.report()
 
     @property
@@ -427,6 +439,7 @@ class ImitationLearner:
         self.mentor_stream, self.observer_stream = streams
         self.rng.bit_generator.state = state.rng
         self.model = model
+        self._started = None
         self.rejected.clear()
         self.rejected.update(state.rejected)
         self.fits = state.fits
@@ -487,10 +500,11 @@ class Fitted:
                          m.fit_seconds_, self.stats.n_mentor, self.stats.n_observer)
 
 
-@dataclass(frozen=True)
+@dataclass
 class FitJob:
     """One refit's inputs, fixed when it was started (:meth:`ImitationLearner.start_fit`): it
-    shares nothing with the learner, so it may run in another thread."""
+    shares nothing with the learner, so it may run in another thread. Jobs run in the order
+    they were started: one starting from the estimate of the job before needs that one done."""
 
     estimator: ImitationEM
     stats: TransitionCounts
@@ -498,12 +512,26 @@ class FitJob:
     observations: MentorObservations | None = None
     #: a windowed observed EM: the past the previous fit settled (None: a full fit)
     settled: SettledPast | None = None
+    #: the warm start's estimate: a fitted estimator, or the job started before this one
+    previous: "FitJob | ImitationEM | None" = None
+    #: what :meth:`run` gave
+    fitted: Fitted | None = None
 
     def run(self) -> Fitted:
+        previous = self.previous
+        if isinstance(previous, FitJob):
+            if previous.fitted is None:
+                raise RuntimeError("a fit ran before the one started before it")
+            previous = previous.fitted.model
+        # the chain of jobs is not kept: each holds a copy of the counts
+        self.previous = None
         if self.observations is None:
-            return Fitted(self.estimator.fit(self.stats), self.stats)
-        return Fitted(self.estimator.fit(self.stats, self.observations, settled=self.settled),
-                      self.stats)
+            model = self.estimator.fit(self.stats, previous=previous)
+        else:
+            model = self.estimator.fit(self.stats, self.observations, settled=self.settled,
+                                       previous=previous)
+        self.fitted = Fitted(model, self.stats)
+        return self.fitted
 
 
 def _sensor_settings(sensor: Sensor) -> dict:

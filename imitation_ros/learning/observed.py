@@ -340,7 +340,8 @@ class ObservedImitationEM(ImitationEM):
         self.sensor, self.learn_noise, self.window = sensor, learn_noise, window
 
     def fit(self, stats: TransitionCounts, observations: MentorObservations,
-            settled: SettledPast | None = None) -> "ObservedImitationEM":
+            settled: SettledPast | None = None,
+            previous: ImitationEM | None = None) -> "ObservedImitationEM":
         self._check_stats(stats)
         started = time.perf_counter()
         self._sensor = self.sensor
@@ -377,7 +378,8 @@ class ObservedImitationEM(ImitationEM):
         # (with the exact sensor: the counts themselves)
         *_, first_counts = self._run(np.ones(len(pair_keys)))
         self._fit_evidence(ev, first_counts, started,
-                           scale=float(observations.n_frames + stats.n_observer))
+                           scale=float(observations.n_frames + stats.n_observer),
+                           previous=previous)
         self.noise_ = self._sensor.noise
         if self.window is not None:
             past = settled or SettledPast(0, np.zeros(0, np.int64), np.zeros(0), 0.0, None,
@@ -429,6 +431,15 @@ class ObservedImitationEM(ImitationEM):
         boundary = Likelihood(lattice.node_state[nodes].copy(), alpha[nodes].copy())
         return SettledPast(cut, keys, counts, log_likelihood, boundary, settled.pi,
                            settled.tau)
+
+    def _e_step_state(self):
+        return self._sensor, getattr(self, "_node_like", None)
+
+    def _begin_run(self) -> None:
+        self._sensor = self.sensor
+
+    def _end_run(self, state) -> None:
+        self._sensor, self._node_like = state
 
     def _run(self, pair_weight: np.ndarray):
         lattice = self.lattice_

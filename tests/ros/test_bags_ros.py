@@ -325,7 +325,7 @@ def test_learn_takes_the_sensor_from_flags_for_a_bag_of_frames_without_settings(
                            observation_dropout=0.2)
     path = tmp_path / "bag"
     run = recorded_sensed_bag(path, run_config, with_settings=False)
-    estimate_flags = settings_flags(run_config)[:2 * len(settings.ESTIMATE_SETTINGS)]
+    estimate_flags = settings_flags(run_config, settings.ESTIMATE_SETTINGS)
     assert main(["learn", str(path), *estimate_flags]) == 2
     assert "give --observation, --noise and --dropout as it ran" in capsys.readouterr().err
     out = tmp_path / "estimates.json"

@@ -25,20 +25,26 @@ LIVE_TOPICS = {"mentor": "/mentor/state", "observer": "/observer/experience",
                "diagnostics": "/learner/diagnostics"}
 
 
-def settings_flags(config: RunConfig | None = None) -> list[str]:
-    """The `imitation-ros learn` flags giving every setting the learner's estimates depend on
-    (its sensor's too), ``config``'s (a run on the shipped map) or the table's defaults: what a
-    bag without recorded settings needs."""
+def settings_flags(config: RunConfig | None = None,
+                   names=(*settings.ESTIMATE_SETTINGS, *settings.OBSERVATION_SETTINGS)
+                   ) -> list[str]:
+    """The `imitation-ros learn` flags giving every setting of ``names`` (by default every one
+    the learner's estimates depend on, its sensor's too), ``config``'s (a run on the shipped
+    map) or the table's defaults: what a bag without recorded settings needs."""
     values = {} if config is None else {
         "model": config.model, "mode": config.mode, "seed": config.protocol.seed,
         "run": config.run, "refit_every": config.protocol.step, "map_file": config.map_file,
         "em_n_iter": config.protocol.em.n_iter, "em_tol": config.protocol.em.tol,
         "tau_prior": config.protocol.em.tau_prior, "pi_prior": config.protocol.em.pi_prior,
-        "em_init": config.protocol.em.init,
+        "em_init": config.protocol.em.init, "em_warm_start": config.protocol.em.warm_start,
         **{name: getattr(config, name) for name in settings.OBSERVATION_SETTINGS}}
     flags = []
-    for name in (*settings.ESTIMATE_SETTINGS, *settings.OBSERVATION_SETTINGS):
-        flags += [settings.get(name).cli_flag, str(values.get(name, settings.default(name)))]
+    for name in names:
+        setting, value = settings.get(name), values.get(name, settings.default(name))
+        if setting.type is bool:    # argparse's --flag / --no-flag
+            flags.append(setting.cli_flag if value else "--no-" + setting.cli_flag[2:])
+        else:
+            flags += [setting.cli_flag, str(value)]
     return flags
 
 

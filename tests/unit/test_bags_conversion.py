@@ -116,7 +116,7 @@ def test_learn_refuses_to_guess_the_settings_a_conversion_dropped(live, name, tm
         done.stderr
     assert "holds no run settings" in errors[0]
     for flag in ("--model", "--mode", "--seed", "--run", "--step", "--map", "--n-iter", "--tol",
-                 "--tau-prior", "--pi-prior", "--em-init", "--run-config"):
+                 "--tau-prior", "--pi-prior", "--em-init", "--em-warm-start", "--run-config"):
         assert f"{flag} " in errors[0], (flag, errors[0])
     # one flag short is still refused, naming that one
     flags = settings_flags(CONFIG)

@@ -6,7 +6,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy import stats
 
-from imitation_ros.experiments.fig2b import holm, paired_comparisons
+from imitation_ros.experiments.fig2b import paired_comparisons
+from imitation_ros.experiments.summary import holm
 
 
 def test_holm_on_a_worked_example():

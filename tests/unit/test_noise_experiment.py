@@ -50,6 +50,28 @@ def test_records_hold_every_point_with_intervals():
             assert np.isfinite(metric["mean"])
 
 
+def test_paired_tests_compare_each_run_of_aware_with_the_same_run_of_naive():
+    config = ProtocolConfig(t_max=300, step=150)
+    results = run_experiment(config, "cell", (0.0, 0.3), (0.0,), ("factored",), runs=3,
+                             progress=False)
+    by_learner = {r["learner"]: r for r in results["results"] if r["noise"] == 0.3}
+    (paired,) = results["paired"]           # rho = 0 is left out: there the two are one
+    assert (paired["noise"], paired["dropout"], paired["model"]) == (0.3, 0.0, "factored")
+    for name in ("value_start_ratio", "pi_error_visited"):
+        aware, naive = (np.array(by_learner[k]["runs"][name]) for k in ("aware", "naive"))
+        # the runs are the runs: each one again, alone, gives its value
+        again = SensedRun(config, "factored", 2, make_sensor(config.grid(), "cell", 0.3),
+                          "aware").final()[name]
+        assert aware[2] == pytest.approx(again, rel=1e-12)
+        assert aware.mean() == pytest.approx(by_learner["aware"][name]["mean"])
+        tested = paired[name]
+        assert tested["difference"] == pytest.approx(np.mean(aware - naive))
+        assert tested["lo"] <= tested["difference"] <= tested["hi"]
+        assert tested["p_holm"] == pytest.approx(tested["p"])     # a family of one
+    # aware sees through rho = 0.3 where naive learns the noise: pi error is lower, every run
+    assert paired["pi_error_visited"]["hi"] < 0
+
+
 def test_noise_command_writes_results_and_figure(tmp_path):
     out = tmp_path / "out"
     args = ["experiment", "noise", "--observation", "pose", "--noise", "0.3", "--dropout",
@@ -60,7 +82,8 @@ def test_noise_command_writes_results_and_figure(tmp_path):
     results = json.loads((out / "results.json").read_text())
     assert (out / "noise.png").stat().st_size > 10_000
     assert len(results["results"]) == 4 and results["config"]["runs"] == 2
-    assert "| sigma |" in done.stdout
+    assert "| sigma |" in done.stdout and "aware - naive" in done.stdout
+    assert len(results["paired"]) == 2 and results["paired"][0]["model"] == "factored"
     again = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60)
     assert again.returncode == 2 and "--force" in again.stderr
 

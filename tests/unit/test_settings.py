@@ -62,8 +62,8 @@ def test_dataclass_defaults_are_the_table_defaults():
                                      ("seed", "refit_every", "t_max", "slip", "gamma",
                                       "value_tol", "epsilon_start", "epsilon_end",
                                       "epsilon_half_life", "em_n_iter", "em_tol", "tau_prior",
-                                      "pi_prior", "em_init", "observer_policy", "plan_known",
-                                      "plan_support")}
+                                      "pi_prior", "em_init", "em_warm_start", "observer_policy",
+                                      "plan_known", "plan_support")}
     assert (em.n_iter, em.tol, em.init) == (settings.default("em_n_iter"),
                                             settings.default("em_tol"),
                                             settings.default("em_init"))
