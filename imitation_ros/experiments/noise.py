@@ -47,8 +47,8 @@ LEARNERS = ("naive", "aware")
 METRICS = ("value_start_ratio", "pi_error_visited", "tau_error", "impossible", "fit_seconds")
 #: per run, summed over runs rather than averaged: the EM fits and how many converged
 FIT_COUNTS = ("fits", "converged")
-#: the metrics each record keeps run by run, and the paired tests compare
-PAIRED_METRICS = ("value_start_ratio", "pi_error_visited")
+#: the metrics each record keeps run by run, and the paired tests compare (-> higher is better)
+PAIRED_METRICS = {"value_start_ratio": True, "pi_error_visited": False}
 
 
 class SensedRun(ImitationRun):
@@ -152,11 +152,11 @@ def paired_tests(records: list[dict], alpha: float = 0.05) -> list[dict]:
     by_cell = {(r["noise"], r["dropout"], r["model"], r["learner"]): r for r in records}
     cells = [cell[:3] for cell in by_cell if cell[3] == "aware" and (cell[0] or cell[1])]
     out = [{"noise": noise, "dropout": dropout, "model": model} for noise, dropout, model in cells]
-    for metric in PAIRED_METRICS:
+    for metric, higher_is_better in PAIRED_METRICS.items():
         family = {cell: paired_difference(by_cell[(*cell, "aware")]["runs"][metric],
                                           by_cell[(*cell, "naive")]["runs"][metric])
                   for cell in cells}
-        for entry, tested in zip(out, with_holm(family, alpha).values()):
+        for entry, tested in zip(out, with_holm(family, alpha, higher_is_better).values()):
             entry[metric] = tested
     return out
 

@@ -50,16 +50,17 @@ def holm(p_values) -> np.ndarray:
     return adjusted
 
 
-def with_holm(comparisons: dict, alpha: float = 0.05) -> dict:
+def with_holm(comparisons: dict, alpha: float = 0.05, higher_is_better: bool = True) -> dict:
     """``comparisons`` (name -> :func:`paired_difference`) with Holm's adjustment over them
-    all (``p_holm``) and a verdict: "better" or "worse" (the difference's sign) where the
-    adjusted p is below ``alpha``, else "same"."""
+    all (``p_holm``) and a verdict: "better" or "worse" (by the difference's sign, and whether
+    the metric is better ``higher``) where the adjusted p is below ``alpha``, else "same"."""
     names = list(comparisons)
     adjusted = holm([comparisons[n]["p"] for n in names]) if names else []
     out = {}
     for name, p in zip(names, adjusted):
         c = comparisons[name]
-        verdict = "same" if p >= alpha else ("better" if c["difference"] > 0 else "worse")
+        gained = c["difference"] > 0 if higher_is_better else c["difference"] < 0
+        verdict = "same" if p >= alpha else ("better" if gained else "worse")
         out[name] = {**c, "p_holm": float(p), "verdict": verdict}
     return out
 

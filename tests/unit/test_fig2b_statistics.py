@@ -53,3 +53,11 @@ def test_identical_runs_are_the_same_and_constant_shifts_differ():
                                        "shifted": [2.0, 3.0, 4.0]}), "ref")["methods"]
     assert out["twin"]["verdict"] == "same" and out["twin"]["p"] == 1.0
     assert out["shifted"]["verdict"] == "better"
+
+
+def test_a_lower_error_is_better():
+    from imitation_ros.experiments.summary import paired_difference, with_holm
+    lower = paired_difference([0.1, 0.12, 0.11, 0.1], [0.3, 0.33, 0.31, 0.32])
+    assert lower["difference"] < 0 and lower["p"] < 0.01
+    assert with_holm({"x": lower}, higher_is_better=False)["x"]["verdict"] == "better"
+    assert with_holm({"x": lower})["x"]["verdict"] == "worse"
