@@ -146,11 +146,14 @@ def run_experiment(config: ProtocolConfig, observation: str, noises, dropouts, m
 
 def paired_tests(records: list[dict], alpha: float = 0.05) -> list[dict]:
     """Aware against naive on each metric of :data:`PAIRED_METRICS`, run by run, at every
-    (noise, dropout, model) where the sensor is noisy or drops frames (without either the two
-    learners are the same): the mean difference aware - naive, its 95% interval, the paired
-    t-test's p-value and Holm's adjustment over the cells (one family per metric)."""
+    (noise, dropout, model) but those of the cell sensor without noise and dropout (there it is
+    the exact sensor, and the two learners are one): the mean difference aware - naive, its 95%
+    interval, the paired t-test's p-value and Holm's adjustment over the cells (one family per
+    metric)."""
     by_cell = {(r["noise"], r["dropout"], r["model"], r["learner"]): r for r in records}
-    cells = [cell[:3] for cell in by_cell if cell[3] == "aware" and (cell[0] or cell[1])]
+    exact = {(r["noise"], r["dropout"], r["model"]) for r in records
+             if r["observation"] == "cell" and not r["noise"] and not r["dropout"]}
+    cells = [cell[:3] for cell in by_cell if cell[3] == "aware" and cell[:3] not in exact]
     out = [{"noise": noise, "dropout": dropout, "model": model} for noise, dropout, model in cells]
     for metric, higher_is_better in PAIRED_METRICS.items():
         family = {cell: paired_difference(by_cell[(*cell, "aware")]["runs"][metric],

@@ -48,6 +48,10 @@ def test_records_hold_every_point_with_intervals():
             metric = record[name]
             assert metric["lo"] <= metric["mean"] <= metric["hi"]
             assert np.isfinite(metric["mean"])
+    # the flags are hidden: even without noise and dropout the two learners differ, and are
+    # compared at every point
+    assert {(p["noise"], p["dropout"]) for p in results["paired"]} == {
+        (n, d) for n in (0.0, 0.2) for d in (0.0, 0.5)}
 
 
 def test_paired_tests_compare_each_run_of_aware_with_the_same_run_of_naive():
