@@ -53,6 +53,7 @@
     max_step_jump: 100000
     checkpoint_path: ""
     checkpoint_every: 1
+    observation_window: 0
     # mentor_sim
     t_max: 5000
     rate: 500.0

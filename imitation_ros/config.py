@@ -191,6 +191,8 @@ class RunConfig:
     observation_noise: float = settings.default("observation_noise")
     observation_dropout: float = settings.default("observation_dropout")
     observation_period: float = settings.default("observation_period")
+    #: the learner's window on the sensor's frames (0: every refit smooths them all)
+    observation_window: int = settings.default("observation_window")
 
     def __post_init__(self):
         for name in ("model", "mode", "run", "rate", *settings.OBSERVATION_SETTINGS):
@@ -198,11 +200,11 @@ class RunConfig:
 
     def sensor(self) -> Sensor | None:
         """The sensor the learner sees the mentor through (None: exact states); a UserError for
-        a noise the model does not take."""
+        a noise the model does not take, or a window without a sensor."""
         if self.observation_model == "exact":
-            if self.observation_noise or self.observation_dropout:
-                raise UserError("the exact observation model has no noise or dropout: choose "
-                                "cell, location or pose")
+            if self.observation_noise or self.observation_dropout or self.observation_window:
+                raise UserError("the exact observation model has no noise, dropout or window: "
+                                "choose cell, location or pose")
             return None
         try:
             return make_sensor(self.protocol.grid(), self.observation_model,

@@ -48,10 +48,10 @@ OBSERVATION_MODELS = ("exact", "cell", "location", "pose")
 #: run): what an offline refit (`imitation-ros learn`) must know to equal the live learner.
 ESTIMATE_SETTINGS = ("model", "mode", "seed", "run", "refit_every", "map_file", "em_n_iter",
                      "em_tol", "tau_prior", "pi_prior", "em_init", "em_warm_start")
-#: The sensor's settings (the learner's estimates depend on the first, second and fourth too;
-#: an offline refit takes them from the run's recorded settings).
+#: The sensor's settings and the learner's window on its frames (the learner's estimates depend
+#: on all but the dropout; an offline refit takes them from the run's recorded settings).
 OBSERVATION_SETTINGS = ("observation_model", "observation_noise", "observation_dropout",
-                        "observation_period")
+                        "observation_period", "observation_window")
 #: Why a setting is read-only, unless it says otherwise.
 FIXED_AT_START = "read once at start-up; restart the node to change it"
 _WORLD_FIXED = "the world and the mentor's policy are built from it at start-up"
@@ -269,6 +269,11 @@ SETTINGS: tuple[Setting, ...] = (
     _s("observation_period", 1.0, "seconds per step of mentor/observation's stamps: a frame's "
        "step is its stamp / observation_period (the tracker stamps step t at t x this)",
        ("em_learner", TRACKER), low=1e-9, high=1e6, shared=True, fixed=_MODEL_FIXED),
+    _s("observation_window", 0, "with a sensor, each refit smooths only the mentor's last this "
+       "many frames, the older ones settled once with the estimate of the refit before (each "
+       "refit's cost bounded, its estimate less accurate: docs/noise.md); 0 = every refit "
+       "smooths every frame; refused with the exact observation model", ("em_learner",), low=0,
+       flag="--window", fixed="a checkpoint resumes only with the window it was written with"),
     _s("min_subscribers", 1, "relay nothing until this many subscribers match "
        "mentor/observation (the learner, a recorder); mentor/state is queued meanwhile",
        (TRACKER,), low=0, high=1000),

@@ -231,7 +231,8 @@ def session_settings(config, evaluate: bool = True) -> dict:
                 factoring=mdp.factoring() if config.model == "factored" else None,
                 seed=protocol.seed, run=config.run, refit_every=protocol.step, mode=config.mode,
                 em_options=asdict(protocol.em), evaluation=evaluation,
-                planner=protocol.plan.planner(mdp), sensor=config.sensor())
+                planner=protocol.plan.planner(mdp), sensor=config.sensor(),
+                window=config.observation_window)
 
 
 def contract_value(message, cdr, decode, max_bytes: int):

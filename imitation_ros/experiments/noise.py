@@ -53,19 +53,23 @@ PAIRED_METRICS = ("value_start_ratio", "pi_error_visited")
 
 class SensedRun(ImitationRun):
     """One run of the protocol with the mentor seen through ``sensor`` by the ``learner`` kind
-    (``"naive"`` or ``"aware"``)."""
+    (``"naive"`` or ``"aware"``); ``window``: the aware learner's (``observation_window``, 0:
+    every refit smooths every frame)."""
 
     def __init__(self, config: ProtocolConfig, model: str, run: int, sensor, learner: str,
-                 mdp=None, mentor=None):
+                 mdp=None, mentor=None, window: int = 0):
         if learner not in LEARNERS:
             raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
-        self.sensor, self.kind = sensor, learner
+        if window and learner != "aware":
+            raise ValueError("a window is the aware learner's")
+        self.sensor, self.kind, self.window = sensor, learner, window
         self.sensor_rng = component_rng(config.seed, "sensor", run)
         self.visited: set[int] = set()
         super().__init__(config, model, run, mdp=mdp, mentor=mentor)
 
     def learner_options(self) -> dict:
-        return {"sensor": self.sensor} if self.kind == "aware" else {}
+        return {"sensor": self.sensor, "window": self.window or None} \
+            if self.kind == "aware" else {}
 
     def observe_mentor(self, t: int, state: int, episode_start: bool = False) -> None:
         self.visited.add(int(state))

@@ -4,9 +4,11 @@
 A restarted ``em_learner`` restores its counts, both stream trackers (so the next message joins
 or gaps exactly as it would have), its rejection counters, the number of fits, its random stream
 (so the next refit draws the same initialisation) and the current estimate (so it can republish
-at once). The file holds plain arrays and JSON text only: it is loaded with
-``allow_pickle=False``. This module is the file format; whether a state suits the learner (a file
-written for other settings is refused) is :meth:`ImitationLearner.load_state`'s to check.
+at once); with a sensor, the mentor's observations too, and with a window, the past its last fit
+settled (so the next refit goes on from it as it would have). The file holds plain arrays and
+JSON text only: it is loaded with ``allow_pickle=False``. This module is the file format; whether
+a state suits the learner (a file written for other settings is refused) is
+:meth:`ImitationLearner.load_state`'s to check.
 
 Writes are atomic: a temporary file in the same directory, fsync, then ``os.replace``; a crash
 leaves either the old checkpoint or the new one, never half of one.
@@ -25,15 +27,24 @@ import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
-from imitation_ros.domain.sensor import Pose
+from imitation_ros.domain.sensor import Likelihood, Pose
 from imitation_ros.errors import UserError
 from imitation_ros.learning.em import DynamicsEstimate, EMState
-from imitation_ros.learning.learner import Held, ImitationLearner, LearnerState, StreamState
-from imitation_ros.learning.observed import MentorObservations
+from imitation_ros.learning.learner import (
+    Held,
+    ImitationLearner,
+    LearnerState,
+    StreamState,
+    same_estimate,
+)
+from imitation_ros.learning.observed import MentorObservations, SettledPast
 
 FORMAT = "imitation_ros.learner_checkpoint"
-#: 2: the streams' state has the jump and the held message too.
-VERSION = 2
+#: 2: the streams' state has the jump and the held message too. 3: a windowed learner's settled
+#: past (``settled_*`` entries and scalars; the learner's settings say its window).
+VERSION = 3
+#: The versions read: a version 2 file is a version 3 one without a settled past.
+READABLE_VERSIONS = (2, 3)
 _STREAM_FIELDS = ("last_step", "last_payload", "gaps", "lost_steps", "episodes", "jumped_from",
                   "held_step", "held_payload", "held_restart")
 #: Stands for a stream's None values (never negative in an accepted message).
@@ -130,7 +141,9 @@ def _entry_bytes(learner: ImitationLearner) -> dict[str, int]:
                 "counts_observer_counts": S * A * S, "factoring_n_masks": 1,
                 "factoring_picked": C, "factoring_clearing_location": 1,
                 "observation_lengths": MAX_FRAMES, "observation_frames": FRAME_ROW * MAX_FRAMES,
-                "observation_last_step": 1}
+                "observation_last_step": 1, "settled_pair_keys": S * S,
+                "settled_pair_counts": S * S, "settled_boundary_states": S,
+                "settled_boundary_weights": S}
     # numbers take 8 bytes at most, characters 4 (numpy's str arrays are UCS-4)
     return {"scalars": 4 * (SCALARS_CHARS + HISTORY_CHARS * history),
             **{name: 8 * n for name, n in elements.items()}}
@@ -201,6 +214,12 @@ def _encode(state: LearnerState) -> dict[str, np.ndarray]:
                   "fit_seconds": model.fit_seconds, "history": list(model.history),
                   "monitor_iter": model.n_iter, "monitor_scale": model.scale},
     }
+    if state.settled is not None:
+        # its estimate is the model's (the fit that left it): not written twice
+        if not same_estimate(state.settled.pi, state.settled.tau, model.pi, tau):
+            raise ValueError("the settled past was left by another estimate than the model's")
+        scalars["settled"] = {"n_frames": state.settled.n_frames,
+                              "log_likelihood": state.settled.log_likelihood}
     arrays = {
         "format": np.array(FORMAT), "version": np.array(VERSION),
         "settings": np.array(json.dumps(state.settings, sort_keys=True)),
@@ -215,6 +234,17 @@ def _encode(state: LearnerState) -> dict[str, np.ndarray]:
         arrays.update({f"factoring_{k}": v for k, v in state.factoring.to_arrays().items()})
     if state.observations is not None:
         arrays.update(_observation_arrays(state.observations))
+    if state.settled is not None:
+        arrays.update(_settled_arrays(state.settled))
+    return arrays
+
+
+def _settled_arrays(settled: SettledPast) -> dict[str, np.ndarray]:
+    arrays = {"settled_pair_keys": np.asarray(settled.pair_keys, dtype=np.int64),
+              "settled_pair_counts": np.asarray(settled.pair_counts, dtype=np.float64)}
+    if settled.boundary is not None:
+        arrays.update(settled_boundary_states=np.asarray(settled.boundary.states, np.int64),
+                      settled_boundary_weights=np.asarray(settled.boundary.weights, np.float64))
     return arrays
 
 
@@ -247,9 +277,9 @@ def _stream_array(stream: StreamState) -> np.ndarray:
 def _check_format(arrays: dict[str, np.ndarray]) -> None:
     if str(arrays["format"]) != FORMAT:
         raise ValueError(f"not a learner checkpoint (format {str(arrays['format'])!r})")
-    if int(arrays["version"]) != VERSION:
+    if int(arrays["version"]) not in READABLE_VERSIONS:
         raise ValueError(f"checkpoint version {int(arrays['version'])}, this program reads "
-                         f"version {VERSION}")
+                         f"versions {', '.join(map(str, READABLE_VERSIONS))}")
 
 
 def _decode(arrays: dict[str, np.ndarray]) -> LearnerState:
@@ -259,14 +289,33 @@ def _decode(arrays: dict[str, np.ndarray]) -> LearnerState:
     factoring = LocationFactoring.from_arrays(
         {k: arrays[f"factoring_{k}"] for k in ("n_masks", "picked", "clearing_location")}) \
         if factored else None
+    model = _em_state(arrays, scalars["model"])
     return LearnerState(
         settings=saved_settings, factoring=factoring,
         counts={k[len("counts_"):]: v for k, v in arrays.items() if k.startswith("counts_")},
         mentor_stream=_stream_state(arrays["mentor_stream"], "mentor"),
         observer_stream=_stream_state(arrays["observer_stream"], "observer"),
         rejected=scalars["rejected"], fits=scalars["fits"], rng=scalars["rng"],
-        model=_em_state(arrays, scalars["model"]),
-        observations=_observations(arrays) if "observation_frames" in arrays else None)
+        model=model,
+        observations=_observations(arrays) if "observation_frames" in arrays else None,
+        settled=_settled(arrays, scalars["settled"], model) if "settled" in scalars else None)
+
+
+def _settled(arrays: dict[str, np.ndarray], saved: dict, model: EMState) -> SettledPast:
+    """:func:`_settled_arrays` and the scalars back, with the model's estimate (the learner
+    checks the settled past against its observations and sizes)."""
+    if not isinstance(saved, dict) or type(saved.get("n_frames")) is not int or \
+            not isinstance(saved.get("log_likelihood"), (int, float)):
+        raise ValueError("the settled past's scalars are malformed")
+    boundary = None
+    if "settled_boundary_states" in arrays or "settled_boundary_weights" in arrays:
+        boundary = Likelihood(arrays["settled_boundary_states"],
+                              arrays["settled_boundary_weights"])
+        if boundary.states.ndim != 1 or boundary.states.dtype.kind != "i":
+            raise ValueError("the settled past's boundary message is malformed")
+    return SettledPast(saved["n_frames"], arrays["settled_pair_keys"],
+                       arrays["settled_pair_counts"], float(saved["log_likelihood"]), boundary,
+                       model.pi, model.tau)
 
 
 def _observations(arrays: dict[str, np.ndarray]) -> MentorObservations:

@@ -8,15 +8,15 @@ between consecutive steps of one episode, never across a gap.
 from __future__ import annotations
 
 import collections
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
 
 from imitation_ros import settings
 from imitation_ros.domain.mdp import LocationFactoring
-from imitation_ros.domain.sensor import Sensor
-from imitation_ros.learning.em import EMState, ImitationEM
+from imitation_ros.domain.sensor import Likelihood, Sensor
+from imitation_ros.learning.em import DynamicsEstimate, EMState, ImitationEM
 from imitation_ros.learning.observed import MentorObservations, ObservedImitationEM, SettledPast
 from imitation_ros.learning.statistics import TransitionCounts
 from imitation_ros.messages import NORMALISED_TOL
@@ -191,6 +191,9 @@ class LearnerState:
     model: EMState
     #: a learner with a sensor: the mentor's observations (its mentor stream is then unused)
     observations: MentorObservations | None = None
+    #: a windowed learner after a fit: the past its last fit settled (with that fit's estimate,
+    #: ``model``'s), which the next fit takes
+    settled: SettledPast | None = None
 
 
 @dataclass(frozen=True)
@@ -228,7 +231,15 @@ class ImitationLearner:
         self.observations = MentorObservations()
         # with a sensor: refits smooth only the last ``window`` frames, the older ones settled
         # (ObservedImitationEM's window); None: every refit is a full forward-backward
+        if window is not None and sensor is None:
+            raise ValueError("a window (observation_window) needs a sensor: the exact "
+                             "observation model has no frames to smooth; choose cell, location "
+                             "or pose")
+        if window is not None and window < 1:
+            raise ValueError(f"window must be >= 1 frame, got {window}")
         self.window = window
+        #: the past the installed fit settled (a windowed learner after its first fit)
+        self.settled: SettledPast | None = None
         self.rng = rng if rng is not None else np.random.default_rng()
         self.max_step_jump = max_step_jump
         self.em_options = em_options
@@ -361,8 +372,9 @@ class ImitationLearner:
         counts and an estimator seeded from :attr:`rng` now. The learner takes more evidence
         meanwhile; :meth:`finish_fit` installs what the job gives, in the order started."""
         seed = int(self.rng.integers(2 ** 63 - 1))
-        # the estimate a warm start takes: the fit started before this one (the jobs run in
-        # the order started), the installed one, or none before the first fit
+        # the estimate a warm start takes, and the past a windowed fit goes on from: those of
+        # the fit started before this one (the jobs run in the order started), else the
+        # installed one's, or none before the first fit
         previous = self._started or (self.model if self.fits else None)
         if self.sensor is None:
             job = FitJob(self._estimator(random_state=seed), self.stats.copy(), previous=previous)
@@ -371,13 +383,14 @@ class ImitationLearner:
                                              factoring=self.factoring, random_state=seed,
                                              window=self.window, **self.em_options),
                          self.stats.copy(), self.observations.copy(),
-                         getattr(self.model, "settled_", None), previous)
+                         self._started or self.settled, previous)
         self._started = job
         return job
 
     def finish_fit(self, fitted: "Fitted") -> FitReport:
         """Make a finished job's estimate the current one."""
         self.model = fitted.model
+        self.settled = getattr(fitted.model, "settled_", None)
         self.fits += 1
         if self._started is not None and self._started.fitted is fitted:
             self._started = None
@@ -395,7 +408,9 @@ class ImitationLearner:
         return {"n_states": self.n_states, "n_actions": self.n_actions,
                 "factored": self.factoring is not None,
                 **{f"em.{name}": value for name, value in self.em_options.items()},
-                **({} if self.sensor is None else _sensor_settings(self.sensor))}
+                **({} if self.sensor is None else _sensor_settings(self.sensor)),
+                # (only a windowed learner's: the checkpoints of the others read as before)
+                **({} if self.window is None else {"window": self.window})}
 
     def to_state(self) -> LearnerState:
         """Everything the learner knows, as copies."""
@@ -403,7 +418,8 @@ class ImitationLearner:
                             self.mentor_stream.to_state(), self.observer_stream.to_state(),
                             dict(self.rejected), self.fits, self.rng.bit_generator.state,
                             self.model.to_state(),
-                            None if self.sensor is None else self.observations.copy())
+                            None if self.sensor is None else self.observations.copy(),
+                            self.settled)
 
     def load_state(self, state: LearnerState) -> None:
         """Continue from ``state``, the :meth:`to_state` of a learner with the same settings.
@@ -435,6 +451,7 @@ class ImitationLearner:
         if not isinstance(state.fits, int) or state.fits < 0:
             raise ValueError("the fit count must be a non-negative integer")
         observations = self._checked_observations(state.observations)
+        settled = self._checked_settled(state.settled, state.fits, model, observations)
         self.stats = stats
         self.mentor_stream, self.observer_stream = streams
         self.rng.bit_generator.state = state.rng
@@ -445,6 +462,7 @@ class ImitationLearner:
         self.fits = state.fits
         if observations is not None:
             self.observations = observations
+        self.settled = settled
 
     def _checked_observations(self, observations) -> MentorObservations | None:
         """A copy of a state's mentor observations, checked as :meth:`observe_mentor_observation`
@@ -467,6 +485,63 @@ class ImitationLearner:
                     raise ValueError(f"a mentor observation the sensor cannot make: {exc}") \
                         from None
         return observations.copy()
+
+    def _checked_settled(self, settled, fits: int, model: ImitationEM,
+                         observations: MentorObservations | None) -> SettledPast | None:
+        """A state's settled past, checked against the learner and the rest of the state
+        (``model``, ``observations``: already checked): what the windowed fit that left it
+        could have settled. Its estimate must be ``model``'s, the fit that left it; it is
+        returned with ``model``'s arrays."""
+        if self.window is None:
+            if settled is not None:
+                raise ValueError("a settled past for a learner without a window")
+            return None
+        if settled is None:
+            if fits:
+                raise ValueError("a windowed learner's state after a fit needs the past that "
+                                 "fit settled")
+            return None
+        if not isinstance(settled, SettledPast):
+            raise ValueError("the settled past must be a SettledPast")
+        n_frames = settled.n_frames
+        keys, counts = np.asarray(settled.pair_keys), np.asarray(settled.pair_counts)
+        if type(n_frames) is not int or not 0 <= n_frames <= observations.n_frames:
+            raise ValueError(f"the settled past's {n_frames!r} frames are not among the "
+                             f"{observations.n_frames} observed")
+        n_states = self.n_states
+        if keys.ndim != 1 or keys.dtype.kind != "i" or counts.shape != keys.shape or \
+                counts.dtype.kind != "f" or np.any(np.diff(keys) <= 0) or \
+                (keys.size and not 0 <= keys[0] <= keys[-1] < n_states * n_states):
+            raise ValueError("the settled past's pairs are malformed")
+        if not (np.all(np.isfinite(counts)) and np.all(counts >= 0)):
+            raise ValueError("the settled past's crossings must be finite and non-negative")
+        if self.factoring is not None:
+            s, s_next = np.divmod(keys, n_states)
+            successor = self.factoring.successor(s, self.factoring.location_of_state[s_next])
+            if not np.array_equal(successor, s_next):
+                raise ValueError("the settled past crosses pairs the factored model forbids")
+        if not isinstance(settled.log_likelihood, float) or np.isnan(settled.log_likelihood) \
+                or settled.log_likelihood == np.inf:
+            raise ValueError("the settled past's log-likelihood is not a number below infinity")
+        boundary = settled.boundary
+        if (boundary is None) != (n_frames == 0):
+            raise ValueError("the settled past needs its boundary message exactly when it "
+                             "settled frames")
+        if boundary is not None:
+            # the forward message at the last settled frame: over that frame's support
+            support = self.sensor.likelihood(observations.frames()[n_frames - 1]).states
+            weights = np.asarray(boundary.weights)
+            if not np.array_equal(np.asarray(boundary.states), support) or \
+                    weights.shape != support.shape or weights.dtype.kind != "f" or \
+                    not (np.all(np.isfinite(weights)) and np.all(weights >= 0)):
+                raise ValueError("the settled past's boundary message is not one over its last "
+                                 "frame's states")
+        if not same_estimate(settled.pi, settled.tau, model.pi_, model.tau_):
+            raise ValueError("the settled past was left by another estimate than the state's")
+        return replace(settled, pair_keys=keys.astype(np.int64), pair_counts=counts.copy(),
+                       boundary=None if boundary is None else
+                       Likelihood(support, weights.astype(np.float64)),
+                       pi=model.pi_, tau=model.tau_)
 
     def check_settings(self, saved: dict) -> None:
         """A ValueError naming what differs unless ``saved`` are this learner's
@@ -510,28 +585,46 @@ class FitJob:
     stats: TransitionCounts
     #: the mentor's observations, for a learner with a sensor (its estimator is observed EM)
     observations: MentorObservations | None = None
-    #: a windowed observed EM: the past the previous fit settled (None: a full fit)
-    settled: SettledPast | None = None
+    #: a windowed observed EM: the past the previous fit settled, or the job started before
+    #: this one (whose fit leaves it); None: a full fit
+    settled: "SettledPast | FitJob | None" = None
     #: the warm start's estimate: a fitted estimator, or the job started before this one
     previous: "FitJob | ImitationEM | None" = None
     #: what :meth:`run` gave
     fitted: Fitted | None = None
 
     def run(self) -> Fitted:
-        previous = self.previous
+        previous, settled = self.previous, self.settled
         if isinstance(previous, FitJob):
-            if previous.fitted is None:
-                raise RuntimeError("a fit ran before the one started before it")
-            previous = previous.fitted.model
+            previous = previous.done().model
+        if isinstance(settled, FitJob):
+            settled = getattr(settled.done().model, "settled_", None)
         # the chain of jobs is not kept: each holds a copy of the counts
-        self.previous = None
+        self.previous, self.settled = None, settled
         if self.observations is None:
             model = self.estimator.fit(self.stats, previous=previous)
         else:
-            model = self.estimator.fit(self.stats, self.observations, settled=self.settled,
+            model = self.estimator.fit(self.stats, self.observations, settled=settled,
                                        previous=previous)
         self.fitted = Fitted(model, self.stats)
         return self.fitted
+
+    def done(self) -> Fitted:
+        """What :meth:`run` gave; a RuntimeError if it has not run (a job that needs it ran
+        first)."""
+        if self.fitted is None:
+            raise RuntimeError("a fit ran before the one started before it")
+        return self.fitted
+
+
+def same_estimate(pi, tau, other_pi, other_tau) -> bool:
+    """Whether (``pi``, ``tau``) is (``other_pi``, ``other_tau``), bit for bit (``tau``s are
+    :class:`DynamicsEstimate`s)."""
+    return isinstance(tau, DynamicsEstimate) and np.array_equal(pi, other_pi) and \
+        (tau.n_contexts, tau.n_actions, tau.n_outcomes) == \
+        (other_tau.n_contexts, other_tau.n_actions, other_tau.n_outcomes) and \
+        all(np.array_equal(getattr(tau, name), getattr(other_tau, name))
+            for name in ("keys", "values", "default"))
 
 
 def _sensor_settings(sensor: Sensor) -> dict:

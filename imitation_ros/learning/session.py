@@ -54,9 +54,12 @@ class LearnerSession:
                  seed: int, run: int, refit_every: int, mode: str, em_options: dict,
                  evaluation: Evaluation | None = None,
                  max_step_jump: int = settings.default("max_step_jump"),
-                 planner: RewardInformedPlanner | None = None, sensor: Sensor | None = None):
+                 planner: RewardInformedPlanner | None = None, sensor: Sensor | None = None,
+                 window: int = settings.default("observation_window")):
         """``sensor``: the mentor is seen through it (frames, :meth:`mentor_frame`) and every
-        refit is the forward-backward EM; None: its states arrive (:meth:`mentor`)."""
+        refit is the forward-backward EM; None: its states arrive (:meth:`mentor`). ``window``
+        (the ``observation_window`` setting, a sensor's only): each refit smooths only the last
+        this many frames (0: all of them)."""
         if refit_every < 1:
             raise ValueError(f"refit_every must be >= 1, got {refit_every}")
         if planner is not None and planner.rewards.shape != (n_states, n_actions):
@@ -66,7 +69,7 @@ class LearnerSession:
         self.learner = ImitationLearner(n_states, n_actions, factoring=factoring,
                                         rng=component_rng(seed, "learner", run),
                                         max_step_jump=max_step_jump, sensor=sensor,
-                                        **em_options)
+                                        window=window or None, **em_options)
         self.refit_every, self.sync = refit_every, mode == "sync"
         self.evaluation, self.planner = evaluation, planner
         self._plan: tuple[int, np.ndarray] | None = None
@@ -277,7 +280,8 @@ class PendingFit:
     def learner_state(self) -> LearnerState:
         """The learner's state just after this fit (started with ``keep_state``), whatever it
         took since: what a learner fitting inline would have checkpointed."""
-        return replace(self.state, fits=self.intake["fit"], model=self.fitted.model.to_state())
+        return replace(self.state, fits=self.intake["fit"], model=self.fitted.model.to_state(),
+                       settled=getattr(self.fitted.model, "settled_", None))
 
     def run(self) -> "PendingFit":
         fitted = self.job.run()

@@ -27,7 +27,7 @@ STOP_GROUPS = ((*settings.SIMULATORS, TRACKER), ("em_learner",), ("recorder",))
 #: The settings a run is launched with (``imitation-ros launch`` flags, launch-file arguments).
 LAUNCH_ARGUMENTS = ("mode", "model", "seed", "t_max", "refit_every", "rate", "slip", "map_file",
                     "observer_policy", "observation_model", "observation_noise",
-                    "observation_dropout")
+                    "observation_dropout", "observation_window")
 #: The launch arguments that are no node's setting: name -> description (the flag's help).
 RUN_ARGUMENTS = {
     "bag": "bag directory the recorder creates (made absolute: the nodes' working directory "

@@ -81,7 +81,9 @@ def test_launch_with_a_sensor_records_its_frames_and_learn_equals_the_live_learn
     (["--mode", "free", "--rate", "0"], "--rate: rate must be in [0.01, 1e+06], got 0.0"),
     (["--namespace", "1run"], "namespace '1run': expected names of letters"),
     (["--observation", "cell", "--noise", "2"], "rho must be in [0, 1], got 2.0"),
-    (["--dropout", "0.2"], "the exact observation model has no noise or dropout"),
+    (["--dropout", "0.2"], "the exact observation model has no noise, dropout or window"),
+    (["--window", "100"], "the exact observation model has no noise, dropout or window"),
+    (["--observation", "cell", "--window", "-1"], "observation_window must be >= 0, got -1"),
 ])
 def test_launch_bad_arguments(tmp_path, args, message):
     proc = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60,

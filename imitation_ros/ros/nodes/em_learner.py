@@ -205,7 +205,8 @@ class EMLearner(Node):
             self.session = LearnerSession(n_states, p.n_actions, factoring, p.seed, p.run,
                                           p.refit_every, mode, em_options, evaluation,
                                           max_step_jump=p.max_step_jump,
-                                          planner=plan_settings(p).planner(mdp), sensor=sensor)
+                                          planner=plan_settings(p).planner(mdp), sensor=sensor,
+                                          window=p.observation_window)
         except ValueError as exc:
             raise UserError(str(exc)) from None
         self._restore_checkpoint()
