@@ -77,13 +77,18 @@ def test_two_observers_side_by_side(nodes, tmp_path):
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
 
 
-@pytest.mark.parametrize("args,message", [
-    (["-p", "mode:=bogus"], "parameter 'mode' must be one of sync, free"),
-    (["-p", "slip:=high"], "parameter 'slip'"),
-    (["-p", "map_file:=/nonexistent.map"], "cannot read the map file"),
+@pytest.mark.parametrize("node,args,message", [
+    ("mentor_sim", ["-p", "mode:=bogus"], "parameter 'mode' must be one of sync, free"),
+    ("mentor_sim", ["-p", "slip:=high"], "parameter 'slip'"),
+    ("mentor_sim", ["-p", "map_file:=/nonexistent.map"], "cannot read the map file"),
+    # a window without a sensor has no frames to smooth
+    ("em_learner", ["-p", "observation_window:=100"],
+     "a window (observation_window) needs a sensor"),
+    ("em_learner", ["-p", "observation_model:=cell", "-p", "observation_window:=-1"],
+     "parameter 'observation_window'"),
 ])
-def test_bad_settings_exit_2_with_one_line(args, message):
-    proc = subprocess.run(node_command("mentor_sim", *args), capture_output=True, text=True,
+def test_bad_settings_exit_2_with_one_line(node, args, message):
+    proc = subprocess.run(node_command(node, *args), capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr

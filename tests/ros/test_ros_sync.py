@@ -68,32 +68,38 @@ def test_sync_run_equals_batch_protocol(nodes, monitor, tmp_path, model, seed, p
         node.dynamics, batch.learner.model.tau_.dense()), timeout=10)
 
 
-#: The mentor seen through a sensor: (observation model, noise, dropout, model, seed).
-SENSED = [("pose", 0.5, 0.2, "factored", 6), ("cell", 0.1, 0.2, "unfactored", 7)]
+#: The mentor seen through a sensor: (observation model, noise, dropout, model, seed, window).
+SENSED = [("pose", 0.5, 0.2, "factored", 6, 0), ("cell", 0.1, 0.2, "unfactored", 7, 0),
+          ("pose", 0.5, 0.1, "factored", 8, 250)]
 
 
-@pytest.mark.parametrize("observation,noise,dropout,model,seed", SENSED,
-                         ids=[f"{o}-{m}" for o, _, _, m, _ in SENSED])
+@pytest.mark.parametrize("observation,noise,dropout,model,seed,window", SENSED,
+                         ids=[f"{o}-{m}" + (f"-window{w}" if w else "")
+                              for o, _, _, m, _, w in SENSED])
 def test_sync_run_with_a_sensor_equals_the_sensed_batch_protocol(nodes, monitor, tmp_path,
                                                                  observation, noise, dropout,
-                                                                 model, seed):
+                                                                 model, seed, window):
     """mentor_tracker draws the sensor's stream as the batch protocol's sensed run does, its
     frames (missed ones as not detected) reach the learner as the batch learner's observations,
-    and the fits are the batch fits exactly. (The mentor's reward is not known to a learner that
-    sees it through a sensor: not compared.) The learner's checkpoint, written at shutdown,
-    holds the batch learner's observations and estimate."""
+    and the fits are the batch fits exactly, with a window (observation_window) too. (The
+    mentor's reward is not known to a learner that sees it through a sensor: not compared.)
+    The learner's checkpoint, written at shutdown, holds the batch learner's observations and
+    estimate, and with a window the past its last fit settled."""
     node, executor = monitor
     t_max = 600
     config = ProtocolConfig(t_max=t_max, seed=seed)
     run = RunConfig(config, model=model, mode="sync", observation_model=observation,
-                    observation_noise=noise, observation_dropout=dropout)
+                    observation_noise=noise, observation_dropout=dropout,
+                    observation_window=window)
     checkpoint = tmp_path / "learner.npz"
     start_run(nodes, tmp_path, run, checkpoint_path=str(checkpoint))
     finished = spin_until(executor, lambda: node.last_T >= t_max, timeout=90, alive=nodes.alive)
     assert finished, f"the run did not reach T={t_max}:\n{nodes.describe()}"
 
-    batch = SensedRun(config, model, 0, run.sensor(), "aware")
+    batch = SensedRun(config, model, 0, run.sensor(), "aware", window=window)
     expected = [comparable(m, ["mentor_reward"]) for m in batch.run_all()]
+    if window:      # the fits after the first went on from a settled past
+        assert batch.learner.settled.n_frames == t_max + 1 - window
     got = [comparable(metrics_from_values(v), ["mentor_reward"]) for v in node.fits]
     assert got == expected
     assert node.fits[-1]["n_mentor_frames"] == t_max + 1
@@ -105,9 +111,13 @@ def test_sync_run_with_a_sensor_equals_the_sensed_batch_protocol(nodes, monitor,
         assert "Traceback" not in nodes.stderr(name)
     restored = ImitationLearner(batch.mdp.n_states, batch.mdp.n_actions,
                                 factoring=batch.learner.factoring, rng=np.random.default_rng(),
-                                sensor=run.sensor(), **asdict(config.em))
+                                sensor=run.sensor(), window=window or None,
+                                **asdict(config.em))
     restore_checkpoint(restored, checkpoint)
     assert restored.fits == batch.learner.fits == t_max // config.step
     assert restored.observations.n_frames == t_max + 1
     assert np.array_equal(restored.pi_hat, batch.learner.pi_hat)
     assert restored.rng.bit_generator.state == batch.learner.rng.bit_generator.state
+    if window:
+        assert restored.settled.n_frames == batch.learner.settled.n_frames
+        assert np.array_equal(restored.settled.pair_counts, batch.learner.settled.pair_counts)

@@ -3,7 +3,8 @@
 With ``observation_model`` other than ``exact`` it sees the mentor through a sensor instead: it
 reads mentor/observation (PoseWithCovarianceStamped frames in ``map``, from mentor_tracker or any
 tracker remapped in; the layout is in :mod:`imitation_ros.messages`) and every refit is the
-forward-backward EM of :mod:`imitation_ros.learning.observed`, through the same session.
+forward-backward EM of :mod:`imitation_ros.learning.observed`, through the same session (with
+``observation_window`` > 0, windowed: only the last that many frames are smoothed again).
 
 It knows only n_states, n_actions and, for the factored model, the factoring: from a JSON file
 (``factoring_file``, the output of ``LocationFactoring.to_dict``) or derived from ``map_file``
