@@ -267,7 +267,8 @@ def recorded_sensed_bag(path, run_config: RunConfig, with_settings: bool = True)
             super().observe_mentor(t, state, episode_start)
             learner.observe_mentor_observation = take
 
-    run = Recorded(config, run_config.model, 0, sensor, "aware")
+    run = Recorded(config, run_config.model, 0, sensor, "aware",
+                   window=run_config.observation_window)
     observe_observer = run.learner.observe_observer
 
     def observer(step, state, action, episode_start=False):
@@ -319,16 +320,19 @@ def test_a_bag_of_sensor_frames_is_learned_and_replayed_as_the_live_learner_saw_
 
 def test_learn_takes_the_sensor_from_flags_for_a_bag_of_frames_without_settings(tmp_path, capsys):
     """A bag of frames that lost the run's settings: learn names the sensor flags, and with them
-    (and the estimate's settings) equals the sensed learner fed directly."""
+    (and the estimate's settings) equals the sensed learner fed directly, a windowed one here
+    (its second fit settles the first 81 frames)."""
     run_config = RunConfig(ProtocolConfig(t_max=200, step=100, seed=4), model="factored",
                            observation_model="pose", observation_noise=0.5,
-                           observation_dropout=0.2)
+                           observation_dropout=0.2, observation_window=120)
     path = tmp_path / "bag"
     run = recorded_sensed_bag(path, run_config, with_settings=False)
     estimate_flags = settings_flags(run_config, settings.ESTIMATE_SETTINGS)
     assert main(["learn", str(path), *estimate_flags]) == 2
     assert "give --observation, --noise and --dropout as it ran" in capsys.readouterr().err
     out = tmp_path / "estimates.json"
+    assert "--window" in settings_flags(run_config)
+    assert run.learner.settled.n_frames == 81
     assert main(["learn", str(path), *settings_flags(run_config), "--out", str(out)]) == 0
     refitted = json.loads(out.read_text())["models"]["factored"]
     assert refitted["fits"] == run.learner.fits == 2
