@@ -7,6 +7,7 @@ import subprocess
 import pytest
 
 from imitation_ros.config import ProtocolConfig, RunConfig
+from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import RunMonitor, spin_until
 from support import REPO
 from support.ros_support import node_command, params_file
@@ -44,9 +45,6 @@ def test_two_observers_side_by_side(nodes, tmp_path):
     from rclpy.executors import SingleThreadedExecutor
 
     params = params_file(tmp_path / "params.yaml", free_params(t_max=1000, min_subscribers=1))
-    nodes.start("mentor", node_command("mentor_sim", "--params-file", str(params),
-                                       "-p", "min_subscribers:=2", "-p",
-                                       "wait_for_learner:=false"))
     for ns, seed in (("a", 5), ("b", 6)):
         for exe in ("em_learner", "observer_agent"):
             nodes.start(f"{ns}_{exe}", node_command(
@@ -60,6 +58,18 @@ def test_two_observers_side_by_side(nodes, tmp_path):
         monitors = {ns: RunMonitor(namespace=ns, context=context) for ns in "ab"}
         for m in monitors.values():
             executor.add_node(m)
+        # the mentor runs its 1000 free steps in seconds: it starts once both observers step,
+        # or a slow observer's learner would fit on the mentor alone
+        stepping = set()
+        topic = contract.OBSERVER_EXPERIENCE
+        for ns in "ab":
+            monitors[ns].create_subscription(topic.msg_type, f"/{ns}/{topic.name}",
+                                             lambda _, ns=ns: stepping.add(ns), topic.qos)
+        assert spin_until(executor, lambda: stepping == {"a", "b"}, timeout=60,
+                          alive=nodes.alive), nodes.describe()
+        nodes.start("mentor", node_command("mentor_sim", "--params-file", str(params),
+                                           "-p", "min_subscribers:=2", "-p",
+                                           "wait_for_learner:=false"))
         done = spin_until(executor, lambda: all(m.last_T >= 1000 for m in monitors.values()),
                           timeout=60, alive=nodes.alive)
         assert done, nodes.describe()
