@@ -5,14 +5,17 @@ This runs before any test module imports rclpy; every process a test starts inhe
 """
 
 import os
+import re
 import signal
 import time
+from pathlib import Path
 
 import pytest
 from hypothesis import settings
 
 from support.processes import command_line, descendants
 from support.ros_support import NodeProcesses
+from support.side_by_side import outcomes_of
 
 # property tests draw new examples every run, except in CI (CI set), where a failure must be one
 # every rerun sees; "seeds" is for runs under an explicit --hypothesis-seed, CI or not
@@ -51,8 +54,58 @@ def nodes(tmp_path):
     procs.kill_all()
 
 
+#: Seconds one command run side by side may take (several share the machine meanwhile).
+SIDE_BY_SIDE_TIMEOUT = 120.0
+
+
+@pytest.fixture(scope="module")
+def side_by_side_outcomes(request, tmp_path_factory):
+    """The commands of every selected test of the module marked ``@side_by_side(prepare)``
+    (support/side_by_side.py), run side by side, all done before the first test checks its
+    outcome: node id -> Outcome."""
+    items = [item for item in request.session.items
+             if item.module is request.module and hasattr(item.function, "prepare")]
+    return outcomes_of(items, lambda name: tmp_path_factory.mktemp(re.sub(r"\W", "_", name)[:40]),
+                       request.getfixturevalue, SIDE_BY_SIDE_TIMEOUT)
+
+
 @pytest.fixture
-def ros_context():
+def outcome(side_by_side_outcomes, request):
+    """This test's Outcome (its directory, its command's completed process)."""
+    found = side_by_side_outcomes[request.node.nodeid]
+    if isinstance(found, BaseException):
+        raise found
+    return found
+
+
+#: Fast DDS's profile for the writers of this process (see the file); not for the nodes.
+TEST_WRITERS_PROFILE = Path(__file__).parent / "support" / "fastdds_test_writers.xml"
+PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
+
+
+@pytest.fixture(scope="session")
+def test_writers_heartbeat():
+    """This process's DDS writers send a heartbeat every 0.1 s: a test waiting until a node has
+    acknowledged its messages (wait_for_all_acked) waits for that, not for Fast DDS's default
+    3 s period. Fast DDS reads the profiles file once, when the process's first participant is
+    made: the variable is set for that moment only, so that no node started later inherits it
+    (the nodes keep the defaults users run with). A profiles file of the user's own wins."""
+    if PROFILES_VARIABLE in os.environ:
+        return
+    import rclpy
+
+    os.environ[PROFILES_VARIABLE] = str(TEST_WRITERS_PROFILE)
+    try:
+        context = rclpy.Context()
+        rclpy.init(context=context)
+        rclpy.create_node("test_writers_profile", context=context).destroy_node()
+        rclpy.shutdown(context=context)
+    finally:
+        del os.environ[PROFILES_VARIABLE]
+
+
+@pytest.fixture
+def ros_context(test_writers_heartbeat):
     """(context, executor) of our own: test-side nodes join it; torn down after the test."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor

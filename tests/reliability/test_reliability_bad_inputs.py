@@ -1,5 +1,7 @@
 """Bad files and settings: a clear one-line error naming the problem, a non-zero exit, no
-traceback, nothing overwritten. Every node and command is run as the user runs it (a process).
+traceback, nothing overwritten. Every node and command is run as the user runs it (a process);
+the one-command cases of the module run side by side (support/side_by_side.py), each in a
+directory of its own, before the first of them checks its outcome.
 
 Files: truncated, corrupted and wrong-topic bags (for `imitation-ros learn` and the replayer),
 bad maps (broken, not UTF-8, too large), corrupt or foreign learner checkpoints, an existing bag
@@ -23,6 +25,7 @@ from imitation_ros.ros import contract
 from support.bag_support import DEFAULT_FLAGS
 from support.reliability_support import MDP, reference_learner
 from support.ros_support import node_command
+from support.side_by_side import side_by_side
 
 pytestmark = pytest.mark.ros
 TIMEOUT = 60
@@ -88,23 +91,32 @@ CLI = [sys.executable, "-m", "imitation_ros.cli.main"]
 LEARN = [*CLI, "learn", *DEFAULT_FLAGS]      # (its bags hold no run settings)
 
 
+def learn_over_earlier_results(case, name, words):
+    out = case.directory / "estimates.json"
+    out.write_text("earlier results\n")
+    return [*LEARN, str(case.fixture("bags")[name]), "--out", str(out), "--force"]
+
+
+@side_by_side(learn_over_earlier_results)
 @pytest.mark.parametrize("name,words", [
     ("half", ["not a readable MCAP file"]), ("zeroed", ["damaged", "crc validation failed"]),
     ("wrong_topics", ["no mentor/state", "/chatter"]),
     ("not_a_bag", ["not_a_bag.mcap", "not a readable MCAP file"]),
 ])
-def test_learn_refuses_a_bad_bag_and_writes_nothing(bags, tmp_path, name, words):
-    out = tmp_path / "estimates.json"
-    out.write_text("earlier results\n")
-    proc = run([*LEARN, str(bags[name]), "--out", str(out), "--force"])
-    assert_user_error(proc, *words)
-    assert out.read_text() == "earlier results\n"
+def test_learn_refuses_a_bad_bag_and_writes_nothing(outcome, name, words):
+    assert_user_error(outcome.proc, *words)
+    assert (outcome.directory / "estimates.json").read_text() == "earlier results\n"
 
 
-def test_learn_refuses_a_bad_map(bags, tmp_path):
-    bad_map = tmp_path / "bad.map"
+def learn_on_a_bad_map(case):
+    bad_map = case.directory / "bad.map"
     bad_map.write_text("S.X\n..G\n")
-    assert_user_error(run([*LEARN, str(bags["good"]), "--map", str(bad_map)]), "bad.map")
+    return [*LEARN, str(case.fixture("bags")["good"]), "--map", str(bad_map)]
+
+
+@side_by_side(learn_on_a_bad_map)
+def test_learn_refuses_a_bad_map(outcome):
+    assert_user_error(outcome.proc, "bad.map")
 
 
 def test_learn_writes_over_an_existing_output_only_with_force(bags, tmp_path):
@@ -141,33 +153,45 @@ MAP_COMMANDS = {"launch": ["launch", "--no-bag"],
                 "fig2b": ["experiment", "fig2b", "--runs", "1", "--methods", "uniform"]}
 
 
+def command_on_a_bad_map(case, command, name):
+    out = ["--out", str(case.directory / "out")] if command != "launch" else []
+    return [*CLI, *MAP_COMMANDS[command], "--map", str(case.fixture("maps")[name]), *out]
+
+
+@side_by_side(command_on_a_bad_map)
 @pytest.mark.parametrize("command", MAP_COMMANDS)
 @pytest.mark.parametrize("name", MAP_ERRORS)
-def test_commands_refuse_a_bad_map_up_front(maps, tmp_path, command, name):
-    out = ["--out", str(tmp_path / "out")] if command != "launch" else []
-    proc = run([*CLI, *MAP_COMMANDS[command], "--map", str(maps[name]), *out])
-    assert_user_error(proc, *MAP_ERRORS[name])
-    assert not (tmp_path / "out").exists()
+def test_commands_refuse_a_bad_map_up_front(outcome, command, name):
+    assert_user_error(outcome.proc, *MAP_ERRORS[name])
+    assert not (outcome.directory / "out").exists()
 
 
+def node_on_a_bad_map(case, executable, name):
+    return node_command(executable, "-p", f"map_file:={case.fixture('maps')[name]}")
+
+
+@side_by_side(node_on_a_bad_map)
 @pytest.mark.parametrize("executable", ["em_learner", "mentor_sim", "observer_agent"])
 @pytest.mark.parametrize("name", MAP_ERRORS)
-def test_nodes_refuse_a_bad_map(maps, executable, name):
-    proc = run(node_command(executable, "-p", f"map_file:={maps[name]}"))
-    assert_user_error(proc, *MAP_ERRORS[name])
+def test_nodes_refuse_a_bad_map(outcome, executable, name):
+    assert_user_error(outcome.proc, *MAP_ERRORS[name])
 
 
-def test_a_map_without_flags_runs_to_the_end(tmp_path):
+def fig2a_on_a_flagless_map(case):
+    flagless = case.directory / "flagless.map"
+    flagless.write_text("S.G\n")
+    return [*CLI, "experiment", "fig2a", "--runs", "1", "--t-max", "200", "--workers", "1",
+            "--map", str(flagless), "--out", str(case.directory / "out")]
+
+
+@side_by_side(fig2a_on_a_flagless_map)
+def test_a_map_without_flags_runs_to_the_end(outcome):
     """No reward anywhere: the mentor's value is 0, the summary's V/V* is undefined, not a
     division by zero."""
-    flagless = tmp_path / "flagless.map"
-    flagless.write_text("S.G\n")
-    out = tmp_path / "out"
-    done = run([*CLI, "experiment", "fig2a", "--runs", "1", "--t-max", "200", "--workers", "1",
-                "--map", str(flagless), "--out", str(out)])
+    done = outcome.proc
     assert done.returncode == 0, done.stderr
     assert "mentor V(start) = 0.000" in done.stdout and "nan" in done.stdout
-    assert (out / "results.json").is_file()
+    assert (outcome.directory / "out" / "results.json").is_file()
 
 
 # -- outputs -----------------------------------------------------------------------------------
@@ -187,6 +211,15 @@ def test_experiments_write_over_earlier_results_only_with_force(tmp_path, experi
     assert '"config"' in (out / "results.json").read_text()
 
 
+def output_into_a_file_or_missing_directory(case, command, words):
+    a_file = case.directory / "a_file"
+    a_file.write_text("not a directory\n")
+    fill = {"bag": case.fixture("bags")["good"], "tmp": case.directory, "file": a_file}
+    case.notes["before"] = digest(case.directory)
+    return [*CLI, *(arg.format(**fill) for arg in command)]
+
+
+@side_by_side(output_into_a_file_or_missing_directory)
 @pytest.mark.parametrize("command,words", [
     (["learn", "{bag}", "--out", "{tmp}"], ["is a directory"]),
     (["learn", "{bag}", "--out", "{file}/estimates.json"], ["a_file is not a directory"]),
@@ -197,13 +230,9 @@ def test_experiments_write_over_earlier_results_only_with_force(tmp_path, experi
      ["no directory", "missing/dir"]),
 ], ids=["learn-dir", "learn-under-file", "fig2a-file", "fig2b-file", "fig2a-under-file",
         "repair-missing-dir"])
-def test_an_output_that_cannot_be_written_is_refused_up_front(bags, tmp_path, command, words):
-    a_file = tmp_path / "a_file"
-    a_file.write_text("not a directory\n")
-    fill = {"bag": bags["good"], "tmp": tmp_path, "file": a_file}
-    before = digest(tmp_path)
-    assert_user_error(run([*CLI, *(arg.format(**fill) for arg in command)]), *words)
-    assert digest(tmp_path) == before
+def test_an_output_that_cannot_be_written_is_refused_up_front(outcome, command, words):
+    assert_user_error(outcome.proc, *words)
+    assert digest(outcome.directory) == outcome.notes["before"]
 
 
 def test_output_into_a_closed_pipe_ends_quietly(bags):
@@ -220,33 +249,53 @@ def test_output_into_a_closed_pipe_ends_quietly(bags):
     assert proc.stderr == ""
 
 
-def test_node_refuses_a_params_file_that_is_not_yaml(tmp_path):
-    broken = tmp_path / "broken.yaml"
+def node_on_a_broken_params_file(case):
+    broken = case.directory / "broken.yaml"
     broken.write_text("/**:\n  ros__parameters: [slip: 0.2\n")
-    proc = run(node_command("mentor_sim", "--params-file", str(broken)))
-    assert_user_error(proc, "cannot start", "params file", "broken.yaml")
+    return node_command("mentor_sim", "--params-file", str(broken))
 
 
+@side_by_side(node_on_a_broken_params_file)
+def test_node_refuses_a_params_file_that_is_not_yaml(outcome):
+    assert_user_error(outcome.proc, "cannot start", "params file", "broken.yaml")
+
+
+# (the module's bags are read by several commands at once: none may write them)
+def replayer_of_a_bad_bag(case, name, words):
+    bag = case.fixture("bags")[name]
+    case.notes["before"] = digest(bag)
+    return node_command("replayer", "-p", f"bag:={bag}")
+
+
+@side_by_side(replayer_of_a_bad_bag)
 @pytest.mark.parametrize("name,words", [
     ("half", ["not a readable MCAP file"]), ("zeroed", ["damaged", "crc validation failed"]),
     ("not_a_bag", ["not_a_bag.mcap", "not a readable MCAP file"]),
 ])
-def test_replayer_refuses_a_bad_bag(bags, name, words):
-    before = digest(bags[name])
-    assert_user_error(run(node_command("replayer", "-p", f"bag:={bags[name]}")), *words)
-    assert digest(bags[name]) == before
+def test_replayer_refuses_a_bad_bag(outcome, bags, name, words):
+    assert_user_error(outcome.proc, *words)
+    assert digest(bags[name]) == outcome.notes["before"]
 
 
-def test_replayer_refuses_topics_not_in_the_bag(bags):
-    proc = run(node_command("replayer", "-p", f"bag:={bags['wrong_topics']}",
-                            "-p", "topics:=[/mentor/state]"))
-    assert_user_error(proc, "not in the bag", "/mentor/state", "/chatter")
+def replayer_of_other_topics(case):
+    return node_command("replayer", "-p", f"bag:={case.fixture('bags')['wrong_topics']}",
+                        "-p", "topics:=[/mentor/state]")
 
 
-def test_recorder_leaves_an_existing_bag_alone(bags):
-    before = digest(bags["good"])
-    assert_user_error(run(node_command("recorder", "-p", f"bag:={bags['good']}")), "exists")
-    assert digest(bags["good"]) == before
+@side_by_side(replayer_of_other_topics)
+def test_replayer_refuses_topics_not_in_the_bag(outcome):
+    assert_user_error(outcome.proc, "not in the bag", "/mentor/state", "/chatter")
+
+
+def recorder_into_an_existing_bag(case):
+    case.notes["before"] = digest(case.fixture("bags")["good"])
+    return node_command("recorder", "-p", f"bag:={case.fixture('bags')['good']}")
+
+
+@side_by_side(recorder_into_an_existing_bag)
+def test_recorder_leaves_an_existing_bag_alone(outcome, bags):
+    assert_user_error(outcome.proc, "exists")
+    assert digest(bags["good"]) == outcome.notes["before"]
 
 
 def test_learner_refuses_a_corrupt_or_foreign_checkpoint_and_keeps_it(tmp_path):
@@ -305,26 +354,34 @@ SETTINGS = [
 ]
 
 
-@pytest.mark.parametrize("executable,args,words", SETTINGS,
-                         ids=[f"{e}-{' '.join(a)}" for e, a, _ in SETTINGS])
-def test_bad_parameter_is_named_in_one_line(executable, args, words, bad_map, tmp_path):
+def node_with_a_bad_parameter(case, executable, args, words):
     ros_args = []
     for arg in args:
-        ros_args += ["-p", arg.format(bad_map=bad_map)]
+        ros_args += ["-p", arg.format(bad_map=case.fixture("bad_map"))]
     if executable == "recorder":
-        ros_args += ["-p", f"bag:={tmp_path / 'bag'}"]
-    proc = run(node_command(executable, *ros_args))
-    assert_user_error(proc, *words)
-    assert not (tmp_path / "bag").exists()
+        ros_args += ["-p", f"bag:={case.directory / 'bag'}"]
+    return node_command(executable, *ros_args)
 
 
+@side_by_side(node_with_a_bad_parameter)
+@pytest.mark.parametrize("executable,args,words", SETTINGS,
+                         ids=[f"{e}-{' '.join(a)}" for e, a, _ in SETTINGS])
+def test_bad_parameter_is_named_in_one_line(outcome, executable, args, words):
+    assert_user_error(outcome.proc, *words)
+    assert not (outcome.directory / "bag").exists()
 
+
+def command_with_a_negative_seed(case, command):
+    out = [] if command[0] in ("launch", "learn") else ["--out", str(case.directory / "o")]
+    return [*CLI, *(arg.format(bag=case.fixture("bags")["good"]) for arg in command),
+            "--seed", "-1", *out]
+
+
+@side_by_side(command_with_a_negative_seed)
 @pytest.mark.parametrize("command", [["launch"], ["learn", "{bag}"],
                                      ["experiment", "fig2a", "--runs", "1"],
                                      ["experiment", "fig2b", "--runs", "1"]],
                          ids=["launch", "learn", "fig2a", "fig2b"])
-def test_a_negative_seed_is_refused(bags, tmp_path, command):
-    proc = run([*CLI, *(arg.format(bag=bags["good"]) for arg in command), "--seed", "-1",
-                *([] if command[0] in ("launch", "learn") else ["--out", str(tmp_path / "o")])])
-    assert_user_error(proc, "--seed", "seed must be >= 0, got -1")
-    assert not (tmp_path / "o").exists()
+def test_a_negative_seed_is_refused(outcome, command):
+    assert_user_error(outcome.proc, "--seed", "seed must be >= 0, got -1")
+    assert not (outcome.directory / "o").exists()

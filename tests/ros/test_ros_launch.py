@@ -17,6 +17,7 @@ from imitation_ros.ros import contract, system
 from imitation_ros.ros.launcher import RUN_FILE
 from imitation_ros.settings import SIMULATORS
 from support.ros_support import node_command
+from support.side_by_side import Command, side_by_side
 
 pytestmark = pytest.mark.ros
 CLI = [sys.executable, "-m", "imitation_ros.cli.main", "launch"]
@@ -75,6 +76,11 @@ def test_launch_with_a_sensor_records_its_frames_and_learn_equals_the_live_learn
     assert f"tau error {final.tau_error:.3f}" in proc.stdout
 
 
+def launch_with(case, args, message):
+    return Command([*CLI, *args], cwd=case.directory)
+
+
+@side_by_side(launch_with)       # (they exit before any node starts: side by side)
 @pytest.mark.parametrize("args,message", [
     (["--map", "/nonexistent.map"], "cannot read the map file"),
     (["--t-max", "300"], "must be a multiple of step"),
@@ -83,9 +89,8 @@ def test_launch_with_a_sensor_records_its_frames_and_learn_equals_the_live_learn
     (["--observation", "cell", "--noise", "2"], "rho must be in [0, 1], got 2.0"),
     (["--dropout", "0.2"], "the exact observation model has no noise or dropout"),
 ])
-def test_launch_bad_arguments(tmp_path, args, message):
-    proc = subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=60,
-                          cwd=tmp_path)
+def test_launch_bad_arguments(outcome, args, message):
+    proc = outcome.proc
     assert proc.returncode == 2 and message in proc.stderr, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 

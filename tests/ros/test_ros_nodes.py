@@ -2,7 +2,6 @@
 apart, parameter files and errors, clean shutdown on SIGINT and SIGTERM."""
 
 import signal
-import subprocess
 
 import pytest
 
@@ -10,6 +9,7 @@ from imitation_ros.config import ProtocolConfig, RunConfig
 from imitation_ros.ros.monitor import RunMonitor, spin_until
 from support import REPO
 from support.ros_support import node_command, params_file
+from support.side_by_side import side_by_side
 
 pytestmark = pytest.mark.ros
 
@@ -77,25 +77,32 @@ def test_two_observers_side_by_side(nodes, tmp_path):
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
 
 
+def mentor_with(case, args, message):
+    return node_command("mentor_sim", *args)
+
+
+@side_by_side(mentor_with)      # (the nodes that exit at once run side by side)
 @pytest.mark.parametrize("args,message", [
     (["-p", "mode:=bogus"], "parameter 'mode' must be one of sync, free"),
     (["-p", "slip:=high"], "parameter 'slip'"),
     (["-p", "map_file:=/nonexistent.map"], "cannot read the map file"),
 ])
-def test_bad_settings_exit_2_with_one_line(args, message):
-    proc = subprocess.run(node_command("mentor_sim", *args), capture_output=True, text=True,
-                          timeout=60)
+def test_bad_settings_exit_2_with_one_line(outcome, args, message):
+    proc = outcome.proc
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_learner_rejects_a_bad_factoring_file(tmp_path):
-    bad = tmp_path / "factoring.json"
+def learner_with_a_bad_factoring_file(case):
+    bad = case.directory / "factoring.json"
     bad.write_text('{"location_of_state": [0, 1]}')
-    proc = subprocess.run(node_command("em_learner", "-p", "model:=factored",
-                                       "-p", f"factoring_file:={bad}"),
-                          capture_output=True, text=True, timeout=60)
+    return node_command("em_learner", "-p", "model:=factored", "-p", f"factoring_file:={bad}")
+
+
+@side_by_side(learner_with_a_bad_factoring_file)
+def test_learner_rejects_a_bad_factoring_file(outcome):
+    proc = outcome.proc
     assert proc.returncode == 2 and "factoring_file" in proc.stderr, proc.stderr
 
 
