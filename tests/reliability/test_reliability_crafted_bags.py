@@ -6,6 +6,7 @@ in a process whose address space is limited to 1.5 GB, so a size believed before
 shows as a MemoryError (or a kill), not as a slow machine. `bag repair` instead writes what it
 could read and names what it could not (exit 0). A bad message in a good bag is what it is to
 the live learner: rejected and counted; a forged estimate is left out of the comparison.
+The commands of a case run side by side with those of the others (support/side_by_side.py).
 """
 
 import os
@@ -46,6 +47,7 @@ from imitation_ros.messages import Experience, MentorState
 from imitation_ros.ros import contract
 from imitation_ros.ros.system import node_command
 from support.bag_support import DEFAULT_FLAGS
+from support.side_by_side import Command, side_by_side
 
 #: `learn` on a crafted bag (which holds no run settings)
 LEARN = ("learn", *DEFAULT_FLAGS)
@@ -148,7 +150,19 @@ def run(command: list[str], env: dict | None = None) -> subprocess.CompletedProc
 
 
 def imitation_ros(*args, env=None) -> subprocess.CompletedProcess:
-    return run([sys.executable, "-m", "imitation_ros.cli.main", *map(str, args)], env)
+    return run(cli(*args).argv, env)
+
+
+def cli(*args, env=None) -> Command:
+    """`imitation-ros ARGS`, bounded, to run side by side."""
+    return Command([sys.executable, "-m", "imitation_ros.cli.main", *map(str, args)], env or {},
+                   preexec_fn=_limit_address_space)
+
+
+def replayer(bag, *ros_args) -> Command:
+    """The replayer of ``bag``, bounded, to run side by side."""
+    return Command(node_command("replayer", "-p", f"bag:={bag}", *ros_args),
+                   preexec_fn=_limit_address_space)
 
 
 def refused(proc, *words) -> str:
@@ -192,54 +206,79 @@ BOMBS = {
 }
 
 
+def every_reader_of_a_bomb(case, name):
+    make, _ = BOMBS[name]
+    bag = write(case.directory / "bomb.mcap", mcap([make()]))
+    return {"learn": cli(*LEARN, bag), "info": cli("bag", "info", bag),
+            "repair": cli("bag", "repair", bag, "--out", case.directory / "out.mcap"),
+            "replayer": replayer(bag)}
+
+
+@side_by_side(every_reader_of_a_bomb)
 @pytest.mark.parametrize("name", BOMBS)
-def test_a_chunk_bomb_is_refused_before_it_is_decompressed(tmp_path, name):
-    make, words = BOMBS[name]
-    bag = write(tmp_path / "bomb.mcap", mcap([make()]))
+def test_a_chunk_bomb_is_refused_before_it_is_decompressed(outcome, name):
+    _, words = BOMBS[name]
+    bag, procs = outcome.directory / "bomb.mcap", outcome.procs
     assert bag.stat().st_size < 200_000
-    line = refused(imitation_ros(*LEARN, bag), words)
+    line = refused(procs["learn"], words)
     assert str(bag) in line
     # the summary alone is sound: bag info needs no chunk
-    assert imitation_ros("bag", "info", bag).returncode == 0
-    report = repaired(imitation_ros("bag", "repair", bag, "--out", tmp_path / "out.mcap"),
-                      "0 messages kept", "unreadable", words)
+    assert procs["info"].returncode == 0
+    report = repaired(procs["repair"], "0 messages kept", "unreadable", words)
     assert "no readable summary" not in report      # the file was closed; its chunk is bad
-    assert BagReader(tmp_path / "out.mcap").message_count == 0
-    refused(run(node_command("replayer", "-p", f"bag:={bag}")), words)
+    assert BagReader(outcome.directory / "out.mcap").message_count == 0
+    refused(procs["replayer"], words)
 
 
-def test_the_chunk_limit_can_be_lowered_and_raised(tmp_path):
-    """IMITATION_ROS_MAX_CHUNK_BYTES for the commands, max_chunk_bytes for the replayer."""
+def readers_with_chunk_limits(case):
     data = content(*(Message(1, step + 1, state(step), step + 1, step) for step in range(200)))
-    bag = write(tmp_path / "bag.mcap", mcap([plain(data, 1, 200)]))
-    assert len(data) > 4096
-    small = {"IMITATION_ROS_MAX_CHUNK_BYTES": "4096"}
-    refused(imitation_ros(*LEARN, bag, env=small), "more than the limit of 4 KiB")
-    refused(run(node_command("replayer", "-p", f"bag:={bag}", "-p", "max_chunk_bytes:=4096")),
-            "more than the limit of 4 KiB")
-    refused(imitation_ros(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": "lots"}),
-            "IMITATION_ROS_MAX_CHUNK_BYTES must be a positive number of bytes")
-    done = imitation_ros(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(len(data))})
+    bag = write(case.directory / "bag.mcap", mcap([plain(data, 1, 200)]))
+    case.notes["chunk"] = len(data)
+    return {"small": cli(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": "4096"}),
+            "replayer": replayer(bag, "-p", "max_chunk_bytes:=4096"),
+            "lots": cli(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": "lots"}),
+            "enough": cli(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(len(data))})}
+
+
+@side_by_side(readers_with_chunk_limits)
+def test_the_chunk_limit_can_be_lowered_and_raised(outcome):
+    """IMITATION_ROS_MAX_CHUNK_BYTES for the commands, max_chunk_bytes for the replayer."""
+    procs = outcome.procs
+    assert outcome.notes["chunk"] > 4096
+    refused(procs["small"], "more than the limit of 4 KiB")
+    refused(procs["replayer"], "more than the limit of 4 KiB")
+    refused(procs["lots"], "IMITATION_ROS_MAX_CHUNK_BYTES must be a positive number of bytes")
+    done = procs["enough"]
     assert done.returncode == 0 and "199 mentor" in done.stdout, done.stderr
 
 
-def test_overlapping_chunks_count_together_against_the_limit(tmp_path):
-    """Merging chunks into log-time order holds every chunk whose time range overlaps."""
+def learn_three_overlapping_chunks(case):
     chunks = [plain(content(Message(1, t, state(t), t, t)), 1, 100) for t in (1, 50, 100)]
-    bag = write(tmp_path / "bag.mcap", mcap(chunks))
+    bag = write(case.directory / "bag.mcap", mcap(chunks))
     size = chunks[0].uncompressed_size
-    env = {"IMITATION_ROS_MAX_CHUNK_BYTES": str(2 * size)}
-    refused(imitation_ros(*LEARN, bag, env=env), "overlaps in time with chunks held")
-    assert imitation_ros(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(3 * size)}
-                         ).returncode == 0
+    return {held: cli(*LEARN, bag, env={"IMITATION_ROS_MAX_CHUNK_BYTES": str(held * size)})
+            for held in (2, 3)}
+
+
+@side_by_side(learn_three_overlapping_chunks)
+def test_overlapping_chunks_count_together_against_the_limit(outcome):
+    """Merging chunks into log-time order holds every chunk whose time range overlaps."""
+    refused(outcome.procs[2], "overlaps in time with chunks held")
+    assert outcome.procs[3].returncode == 0
 
 
 # -- records that lie about what they hold ---------------------------------------------------------
-def test_a_message_on_an_unknown_channel(tmp_path):
-    bag = write(tmp_path / "bag.mcap", mcap([plain(content(Message(7, 1, state(0), 1, 0)))]))
-    refused(imitation_ros(*LEARN, bag), "on channel 7, which the file does not define")
-    repaired(imitation_ros("bag", "repair", bag, "--out", tmp_path / "out.mcap"),
-             "0 messages kept", "1 message without a channel dropped")
+def learn_and_repair_a_message_without_channel(case):
+    bag = write(case.directory / "bag.mcap",
+                mcap([plain(content(Message(7, 1, state(0), 1, 0)))]))
+    return {"learn": cli(*LEARN, bag),
+            "repair": cli("bag", "repair", bag, "--out", case.directory / "out.mcap")}
+
+
+@side_by_side(learn_and_repair_a_message_without_channel)
+def test_a_message_on_an_unknown_channel(outcome):
+    refused(outcome.procs["learn"], "on channel 7, which the file does not define")
+    repaired(outcome.procs["repair"], "0 messages kept", "1 message without a channel dropped")
 
 
 SUMMARY_LIES = {
@@ -249,29 +288,38 @@ SUMMARY_LIES = {
 }
 
 
+def readers_of_a_lying_summary(case, name):
+    bag = write(case.directory / "bag.mcap",
+                mcap([plain(content(Message(1, 1, state(0), 1, 0)))],
+                     summary_extra=[SUMMARY_LIES[name]]))
+    return {"learn": cli("learn", bag), "info": cli("bag", "info", bag),
+            "repair": cli("bag", "repair", bag, "--out", case.directory / "out.mcap")}
+
+
+@side_by_side(readers_of_a_lying_summary)
 @pytest.mark.parametrize("name", SUMMARY_LIES)
-def test_a_summary_that_lies_about_a_length(tmp_path, name):
-    bag = write(tmp_path / "bag.mcap", mcap([plain(content(Message(1, 1, state(0), 1, 0)))],
-                                            summary_extra=[SUMMARY_LIES[name]]))
-    for command in (("learn",), ("bag", "info")):
-        refused(imitation_ros(*command, bag), "not a readable MCAP file")
-    repaired(imitation_ros("bag", "repair", bag, "--out", tmp_path / "out.mcap"),
-             "1 messages kept", "unreadable", "no readable summary")
+def test_a_summary_that_lies_about_a_length(outcome, name):
+    for command in ("learn", "info"):
+        refused(outcome.procs[command], "not a readable MCAP file")
+    repaired(outcome.procs["repair"], "1 messages kept", "unreadable", "no readable summary")
 
 
-def test_a_chunk_index_pointing_outside_the_data(tmp_path):
+def info_on_a_chunk_index_outside_the_data(case):
     chunk = plain(content(Message(1, 1, state(0), 1, 0)))
     index = ChunkIndex(chunk_length=100, chunk_start_offset=10 ** 12, compression="",
                        compressed_size=1, message_end_time=1, message_index_length=0,
                        message_index_offsets={}, message_start_time=1, uncompressed_size=1)
-    bag = write(tmp_path / "bag.mcap", mcap([chunk], summary_extra=[index]))
-    refused(imitation_ros("bag", "info", bag), "outside the data section")
+    return cli("bag", "info", write(case.directory / "bag.mcap",
+                                    mcap([chunk], summary_extra=[index])))
+
+
+@side_by_side(info_on_a_chunk_index_outside_the_data)
+def test_a_chunk_index_pointing_outside_the_data(outcome):
+    refused(outcome.proc, "outside the data section")
 
 
 # -- bad messages in a good bag ------------------------------------------------------------------
-def test_junk_cdr_and_an_oversized_message_are_rejected_and_counted(tmp_path):
-    """Junk where a mentor/state message should be, and an Int64MultiArray of 25 million
-    zeros (200 MiB: compressed, 6 KB), which decoding would make a list of."""
+def learn_junk_and_an_oversized_message(case):
     values = 25 * 2 ** 20
     huge = Message(1, 3, b"\0\1\0\0" + struct.pack("<IIIxxxx", 0, 0, values) +
                    bytes(8 * values), 3, 2)
@@ -279,9 +327,15 @@ def test_junk_cdr_and_an_oversized_message_are_rejected_and_counted(tmp_path):
                    huge, Message(1, 4, state(1), 4, 3))
     chunk = Chunk("zstd", zstandard.ZstdCompressor().compress(data), 4, 1, zlib.crc32(data),
                   len(data))
-    bag = write(tmp_path / "bag.mcap", mcap([chunk]))
-    assert bag.stat().st_size < 100_000
-    done = imitation_ros(*LEARN, bag)
+    return cli(*LEARN, write(case.directory / "bag.mcap", mcap([chunk])))
+
+
+@side_by_side(learn_junk_and_an_oversized_message)
+def test_junk_cdr_and_an_oversized_message_are_rejected_and_counted(outcome):
+    """Junk where a mentor/state message should be, and an Int64MultiArray of 25 million
+    zeros (200 MiB: compressed, 6 KB), which decoding would make a list of."""
+    assert (outcome.directory / "bag.mcap").stat().st_size < 100_000
+    done = outcome.proc
     assert done.returncode == 0, done.stderr
     assert "rejected: mentor_bad_layout 1, mentor_undecodable 1" in done.stdout, done.stdout
     assert "1 mentor and 0 observer transitions" in done.stdout
@@ -327,17 +381,21 @@ def live_bag(path, forged):
     return path
 
 
-def test_forged_estimates_and_fits_are_left_out_of_the_comparison(tmp_path):
+def learn_a_run_with_forged_estimates(case):
     mdp = ProtocolConfig().mdp()
     nan = np.full((mdp.n_states, mdp.n_actions), 1 / mdp.n_actions)
     nan[3, 1] = np.nan
     forged_fit = contract.encode_diagnostics("em_learner", "fit", {"fit": 1})
     forged_fit.status[0].values[0].value = "not a number"
-    bag = live_bag(tmp_path / "bag", [
+    return cli("learn", live_bag(case.directory / "bag", [
         ("learner/policy", contract.encode_policy(nan)),
         ("learner/policy", contract.encode_policy(np.full((3, 5), 0.2))),
-        ("learner/diagnostics", forged_fit)])
-    done = imitation_ros("learn", bag)
+        ("learner/diagnostics", forged_fit)]))
+
+
+@side_by_side(learn_a_run_with_forged_estimates)
+def test_forged_estimates_and_fits_are_left_out_of_the_comparison(outcome):
+    done = outcome.proc
     assert done.returncode == 0, done.stderr
     assert "equals the live learner's final fit" in done.stdout, done.stdout
     assert "(2 recorded estimates or diagnostics that break the contract left out)" in \
@@ -349,30 +407,40 @@ def good_file(path):
     return write(path, mcap([plain(content(Message(1, 1, state(0), 1, 0)))]))
 
 
-@pytest.mark.parametrize("name", ["../outside.mcap", "/etc/hostname", "link.mcap",
-                                  "bag_0.mcap\0", "twice"])
-def test_metadata_naming_a_file_outside_the_bag(tmp_path, name):
-    bag = tmp_path / "bag"
+def readers_of_metadata_naming(case, name):
+    bag = case.directory / "bag"
     bag.mkdir()
     good_file(bag / "bag_0.mcap")
-    good_file(tmp_path / "outside.mcap")
-    (bag / "link.mcap").symlink_to(tmp_path / "outside.mcap")
+    good_file(case.directory / "outside.mcap")
+    (bag / "link.mcap").symlink_to(case.directory / "outside.mcap")
     names = ["bag_0.mcap", "bag_0.mcap"] if name == "twice" else [name]
     (bag / METADATA_FILE).write_text(yaml.safe_dump({"rosbag2_bagfile_information": {
         "version": 9, "storage_identifier": "mcap", "relative_file_paths": names}}))
+    return {"learn": cli("learn", bag), "info": cli("bag", "info", bag),
+            "replayer": replayer(bag)}
+
+
+@side_by_side(readers_of_metadata_naming)
+@pytest.mark.parametrize("name", ["../outside.mcap", "/etc/hostname", "link.mcap",
+                                  "bag_0.mcap\0", "twice"])
+def test_metadata_naming_a_file_outside_the_bag(outcome, name):
     words = "names a file twice" if name == "twice" else \
         "cannot open" if "\0" in name else "not a file in the bag directory"
-    refused(imitation_ros("learn", bag), words)
-    refused(imitation_ros("bag", "info", bag), words)
-    refused(run(node_command("replayer", "-p", f"bag:={bag}")), words)
+    for reader in ("learn", "info", "replayer"):
+        refused(outcome.procs[reader], words)
 
 
-def test_a_link_out_of_the_bag_is_refused_by_repair_too(tmp_path):
-    bag = tmp_path / "bag"
+def repair_a_bag_with_a_link_out(case):
+    bag = case.directory / "bag"
     bag.mkdir()
     good_file(bag / "bag_0.mcap")
-    (bag / "bag_1.mcap").symlink_to(good_file(tmp_path / "outside.mcap"))
-    refused(imitation_ros("bag", "repair", bag), "bag_1.mcap", "not a file in the bag directory")
+    (bag / "bag_1.mcap").symlink_to(good_file(case.directory / "outside.mcap"))
+    return cli("bag", "repair", bag)
+
+
+@side_by_side(repair_a_bag_with_a_link_out)
+def test_a_link_out_of_the_bag_is_refused_by_repair_too(outcome):
+    refused(outcome.proc, "bag_1.mcap", "not a file in the bag directory")
 
 
 def alias_bomb(levels: int = 9, width: int = 9) -> str:
@@ -432,16 +500,17 @@ CONFIGS = {
 }
 
 
+def learn_a_crafted_run_config(case, name):
+    return cli("learn", config_bag(case.directory / "bag.mcap", CONFIGS[name][0]))
+
+
+@side_by_side(learn_a_crafted_run_config)
 @pytest.mark.parametrize("name", CONFIGS)
-def test_a_crafted_run_config_record(tmp_path, name):
-    text, words = CONFIGS[name]
-    bag = config_bag(tmp_path / "bag.mcap", text)
-    refused(imitation_ros("learn", bag), "not an imitation_ros run config", words)
+def test_a_crafted_run_config_record(outcome, name):
+    refused(outcome.proc, "not an imitation_ros run config", CONFIGS[name][1])
 
 
-def test_a_schema_cannot_make_the_replayer_import_a_module(tmp_path):
-    """A bag names its types, and a type names a module: only installed interfaces count
-    (`import this` would print the Zen of Python)."""
+def replay_a_schema_naming_a_module(case):
     chunk = plain(records(Schema(1, b"string data\n", "ros2msg", "this/msg/Zen"),
                           Channel(1, "/zen", "cdr", {}, 1), Message(1, 1, b"\0\1\0\0", 1, 0)))
     data = mcap([chunk]).replace(
@@ -449,7 +518,13 @@ def test_a_schema_cannot_make_the_replayer_import_a_module(tmp_path):
                 Channel(1, TOPIC, "cdr", {}, 1)),
         records(Schema(1, b"string data\n", "ros2msg", "this/msg/Zen"),
                 Channel(1, "/zen", "cdr", {}, 1)))
-    bag = write(tmp_path / "bag.mcap", data)
-    proc = run(node_command("replayer", "-p", f"bag:={bag}"))
+    return replayer(write(case.directory / "bag.mcap", data))
+
+
+@side_by_side(replay_a_schema_naming_a_module)
+def test_a_schema_cannot_make_the_replayer_import_a_module(outcome):
+    """A bag names its types, and a type names a module: only installed interfaces count
+    (`import this` would print the Zen of Python)."""
+    proc = outcome.proc
     refused(proc, "package 'this' is not installed")
     assert "Beautiful is better than ugly" not in proc.stdout

@@ -32,6 +32,7 @@ class Command:
     argv: Sequence[str]
     env: Mapping[str, str] = field(default_factory=dict)     # on top of this process's
     cwd: Path | None = None
+    preexec_fn: Callable[[], None] | None = None     # (no threads here: safe)
 
 
 def run_side_by_side(commands: Mapping[Hashable, Sequence[str] | Command], timeout: float,
@@ -39,7 +40,7 @@ def run_side_by_side(commands: Mapping[Hashable, Sequence[str] | Command], timeo
                      ) -> dict[Hashable, subprocess.CompletedProcess]:
     """Each command's completed process (stdout and stderr as text), by key. A command still
     running ``timeout`` s after it started is killed and its key's value is the
-    TimeoutExpired. No threads: ``popen_options`` may hold a preexec_fn."""
+    TimeoutExpired."""
     todo = [(key, c if isinstance(c, Command) else Command(c)) for key, c in commands.items()]
     running: dict[Hashable, tuple] = {}
     done: dict[Hashable, subprocess.CompletedProcess | subprocess.TimeoutExpired] = {}
@@ -53,7 +54,8 @@ def run_side_by_side(commands: Mapping[Hashable, Sequence[str] | Command], timeo
                     proc = subprocess.Popen(command.argv, stdout=out, stderr=err,
                                             stdin=subprocess.DEVNULL,
                                             env={**os.environ, **command.env}, text=True,
-                                            cwd=command.cwd, **popen_options)
+                                            cwd=command.cwd, preexec_fn=command.preexec_fn,
+                                            **popen_options)
                     running[key] = (command, proc, out, err, time.monotonic() + timeout)
                 for key, (command, proc, out, err, deadline) in list(running.items()):
                     if proc.poll() is None and time.monotonic() < deadline:
