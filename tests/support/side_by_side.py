@@ -6,10 +6,10 @@ the other, costs its length times that start-up. Here the commands run ``WORKERS
 with its own output files and its own bounded time; what one does cannot change another's
 outcome (each reads its own input or input no command writes).
 
-Two ways in: :func:`run_side_by_side` runs the commands one test needs; and a test decorated
-with ``@side_by_side(prepare)`` gets, in its ``outcome`` fixture (tests/conftest.py), the
-outcome of ``prepare``'s command, run together with the commands of every other selected test of
-its module before the first of them checks anything.
+A test decorated with ``@side_by_side(prepare)`` gets, in its ``outcome`` fixture
+(tests/conftest.py), the outcome of ``prepare``'s command, run together with the commands of
+every other selected test of its module (:func:`outcomes_of`) before the first of them checks
+anything.
 """
 
 from __future__ import annotations
@@ -32,30 +32,30 @@ class Command:
     argv: Sequence[str]
     env: Mapping[str, str] = field(default_factory=dict)     # on top of this process's
     cwd: Path | None = None
-    preexec_fn: Callable[[], None] | None = None     # (no threads here: safe)
+    preexec_fn: Callable[[], None] | None = None
 
 
 def run_side_by_side(commands: Mapping[Hashable, Sequence[str] | Command], timeout: float,
-                     workers: int = WORKERS, **popen_options
-                     ) -> dict[Hashable, subprocess.CompletedProcess]:
+                     workers: int = WORKERS
+                     ) -> dict[Hashable, subprocess.CompletedProcess | subprocess.TimeoutExpired]:
     """Each command's completed process (stdout and stderr as text), by key. A command still
     running ``timeout`` s after it started is killed and its key's value is the
-    TimeoutExpired."""
-    todo = [(key, c if isinstance(c, Command) else Command(c)) for key, c in commands.items()]
+    TimeoutExpired. (No threads: a preexec_fn is safe.)"""
+    todo = [(number, key, c if isinstance(c, Command) else Command(c))
+            for number, (key, c) in enumerate(commands.items())]
     running: dict[Hashable, tuple] = {}
     done: dict[Hashable, subprocess.CompletedProcess | subprocess.TimeoutExpired] = {}
     with tempfile.TemporaryDirectory(prefix="side_by_side_") as directory:
         try:
             while todo or running:
                 while todo and len(running) < workers:
-                    key, command = todo.pop(0)
-                    out, err = (open(Path(directory) / f"{len(done) + len(running)}.{stream}",
-                                     "w+") for stream in ("out", "err"))
+                    number, key, command = todo.pop(0)
+                    out, err = (open(Path(directory) / f"{number}.{stream}", "w+",
+                                     errors="replace") for stream in ("out", "err"))
                     proc = subprocess.Popen(command.argv, stdout=out, stderr=err,
                                             stdin=subprocess.DEVNULL,
-                                            env={**os.environ, **command.env}, text=True,
-                                            cwd=command.cwd, preexec_fn=command.preexec_fn,
-                                            **popen_options)
+                                            env={**os.environ, **command.env}, cwd=command.cwd,
+                                            preexec_fn=command.preexec_fn)
                     running[key] = (command, proc, out, err, time.monotonic() + timeout)
                 for key, (command, proc, out, err, deadline) in list(running.items()):
                     if proc.poll() is None and time.monotonic() < deadline:
@@ -82,13 +82,6 @@ def run_side_by_side(commands: Mapping[Hashable, Sequence[str] | Command], timeo
                 out.close()
                 err.close()
     return {key: done[key] for key in commands}
-
-
-def completed(value) -> subprocess.CompletedProcess:
-    """A completed process of :func:`run_side_by_side`; its TimeoutExpired raised instead."""
-    if isinstance(value, BaseException):
-        raise value
-    return value
 
 
 @dataclass(frozen=True)
