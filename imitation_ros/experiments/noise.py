@@ -47,25 +47,29 @@ LEARNERS = ("naive", "aware")
 METRICS = ("value_start_ratio", "pi_error_visited", "tau_error", "impossible", "fit_seconds")
 #: per run, summed over runs rather than averaged: the EM fits and how many converged
 FIT_COUNTS = ("fits", "converged")
-#: the metrics each record keeps run by run, and the paired tests compare
-PAIRED_METRICS = ("value_start_ratio", "pi_error_visited")
+#: the metrics each record keeps run by run, and the paired tests compare (-> higher is better)
+PAIRED_METRICS = {"value_start_ratio": True, "pi_error_visited": False}
 
 
 class SensedRun(ImitationRun):
     """One run of the protocol with the mentor seen through ``sensor`` by the ``learner`` kind
-    (``"naive"`` or ``"aware"``)."""
+    (``"naive"`` or ``"aware"``); ``window``: the aware learner's (``observation_window``, 0:
+    every refit smooths every frame)."""
 
     def __init__(self, config: ProtocolConfig, model: str, run: int, sensor, learner: str,
-                 mdp=None, mentor=None):
+                 mdp=None, mentor=None, window: int = 0):
         if learner not in LEARNERS:
             raise ValueError(f"learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
-        self.sensor, self.kind = sensor, learner
+        if window and learner != "aware":
+            raise ValueError("a window is the aware learner's")
+        self.sensor, self.kind, self.window = sensor, learner, window
         self.sensor_rng = component_rng(config.seed, "sensor", run)
         self.visited: set[int] = set()
         super().__init__(config, model, run, mdp=mdp, mentor=mentor)
 
     def learner_options(self) -> dict:
-        return {"sensor": self.sensor} if self.kind == "aware" else {}
+        return {"sensor": self.sensor, "window": self.window or None} \
+            if self.kind == "aware" else {}
 
     def observe_mentor(self, t: int, state: int, episode_start: bool = False) -> None:
         self.visited.add(int(state))
@@ -146,17 +150,20 @@ def run_experiment(config: ProtocolConfig, observation: str, noises, dropouts, m
 
 def paired_tests(records: list[dict], alpha: float = 0.05) -> list[dict]:
     """Aware against naive on each metric of :data:`PAIRED_METRICS`, run by run, at every
-    (noise, dropout, model) where the sensor is noisy or drops frames (without either the two
-    learners are the same): the mean difference aware - naive, its 95% interval, the paired
-    t-test's p-value and Holm's adjustment over the cells (one family per metric)."""
+    (noise, dropout, model) but those of the cell sensor without noise and dropout (there it is
+    the exact sensor, and the two learners are one): the mean difference aware - naive, its 95%
+    interval, the paired t-test's p-value and Holm's adjustment over the cells (one family per
+    metric)."""
     by_cell = {(r["noise"], r["dropout"], r["model"], r["learner"]): r for r in records}
-    cells = [cell[:3] for cell in by_cell if cell[3] == "aware" and (cell[0] or cell[1])]
+    exact = {(r["noise"], r["dropout"], r["model"]) for r in records
+             if r["observation"] == "cell" and not r["noise"] and not r["dropout"]}
+    cells = [cell[:3] for cell in by_cell if cell[3] == "aware" and cell[:3] not in exact]
     out = [{"noise": noise, "dropout": dropout, "model": model} for noise, dropout, model in cells]
-    for metric in PAIRED_METRICS:
+    for metric, higher_is_better in PAIRED_METRICS.items():
         family = {cell: paired_difference(by_cell[(*cell, "aware")]["runs"][metric],
                                           by_cell[(*cell, "naive")]["runs"][metric])
                   for cell in cells}
-        for entry, tested in zip(out, with_holm(family, alpha).values()):
+        for entry, tested in zip(out, with_holm(family, alpha, higher_is_better).values()):
             entry[metric] = tested
     return out
 

@@ -77,17 +77,22 @@ def test_two_observers_side_by_side(nodes, tmp_path):
     assert set(nodes.stop_all().values()) == {0}, nodes.describe()
 
 
-def mentor_with(case, args, message):
-    return node_command("mentor_sim", *args)
+def node_with(case, node, args, message):
+    return node_command(node, *args)
 
 
-@side_by_side(mentor_with)      # (the nodes that exit at once run side by side)
-@pytest.mark.parametrize("args,message", [
-    (["-p", "mode:=bogus"], "parameter 'mode' must be one of sync, free"),
-    (["-p", "slip:=high"], "parameter 'slip'"),
-    (["-p", "map_file:=/nonexistent.map"], "cannot read the map file"),
+@side_by_side(node_with)      # (the nodes that exit at once run side by side)
+@pytest.mark.parametrize("node,args,message", [
+    ("mentor_sim", ["-p", "mode:=bogus"], "parameter 'mode' must be one of sync, free"),
+    ("mentor_sim", ["-p", "slip:=high"], "parameter 'slip'"),
+    ("mentor_sim", ["-p", "map_file:=/nonexistent.map"], "cannot read the map file"),
+    # a window without a sensor has no frames to smooth
+    ("em_learner", ["-p", "observation_window:=100"],
+     "a window (observation_window) needs a sensor"),
+    ("em_learner", ["-p", "observation_model:=cell", "-p", "observation_window:=-1"],
+     "parameter 'observation_window'"),
 ])
-def test_bad_settings_exit_2_with_one_line(outcome, args, message):
+def test_bad_settings_exit_2_with_one_line(outcome, node, args, message):
     proc = outcome.proc
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
