@@ -8,7 +8,6 @@ import os
 import re
 import signal
 import time
-from pathlib import Path
 
 import pytest
 from hypothesis import settings
@@ -78,34 +77,8 @@ def outcome(side_by_side_outcomes, request):
     return found
 
 
-#: Fast DDS's profile for the writers of this process (see the file); not for the nodes.
-TEST_WRITERS_PROFILE = Path(__file__).parent / "support" / "fastdds_test_writers.xml"
-PROFILES_VARIABLE = "FASTRTPS_DEFAULT_PROFILES_FILE"
-
-
-@pytest.fixture(scope="session")
-def test_writers_heartbeat():
-    """This process's DDS writers send a heartbeat every 0.1 s: a test waiting until a node has
-    acknowledged its messages (wait_for_all_acked) waits for that, not for Fast DDS's default
-    3 s period. Fast DDS reads the profiles file once, when the process's first participant is
-    made: the variable is set for that moment only, so that no node started later inherits it
-    (the nodes keep the defaults users run with). A profiles file of the user's own wins."""
-    if PROFILES_VARIABLE in os.environ:
-        return
-    import rclpy
-
-    os.environ[PROFILES_VARIABLE] = str(TEST_WRITERS_PROFILE)
-    try:
-        context = rclpy.Context()
-        rclpy.init(context=context)
-        rclpy.create_node("test_writers_profile", context=context).destroy_node()
-        rclpy.shutdown(context=context)
-    finally:
-        del os.environ[PROFILES_VARIABLE]
-
-
 @pytest.fixture
-def ros_context(test_writers_heartbeat):
+def ros_context():
     """(context, executor) of our own: test-side nodes join it; torn down after the test."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
