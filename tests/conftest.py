@@ -5,6 +5,7 @@ This runs before any test module imports rclpy; every process a test starts inhe
 """
 
 import os
+import re
 import signal
 import time
 
@@ -13,6 +14,7 @@ from hypothesis import settings
 
 from support.processes import command_line, descendants
 from support.ros_support import NodeProcesses
+from support.side_by_side import outcomes_of
 
 # property tests draw new examples every run, except in CI (CI set), where a failure must be one
 # every rerun sees; "seeds" is for runs under an explicit --hypothesis-seed, CI or not
@@ -49,6 +51,30 @@ def nodes(tmp_path):
     procs = NodeProcesses(tmp_path)
     yield procs
     procs.kill_all()
+
+
+#: Seconds one command run side by side may take (several share the machine meanwhile).
+SIDE_BY_SIDE_TIMEOUT = 120.0
+
+
+@pytest.fixture(scope="module")
+def side_by_side_outcomes(request, tmp_path_factory):
+    """The commands of every selected test of the module marked ``@side_by_side(prepare)``
+    (support/side_by_side.py), run side by side, all done before the first test checks its
+    outcome: node id -> Outcome."""
+    items = [item for item in request.session.items
+             if item.module is request.module and hasattr(item.function, "prepare")]
+    return outcomes_of(items, lambda name: tmp_path_factory.mktemp(re.sub(r"\W", "_", name)[:40]),
+                       request.getfixturevalue, SIDE_BY_SIDE_TIMEOUT)
+
+
+@pytest.fixture
+def outcome(side_by_side_outcomes, request):
+    """This test's Outcome (its directory, its command's completed process)."""
+    found = side_by_side_outcomes[request.node.nodeid]
+    if isinstance(found, BaseException):
+        raise found
+    return found
 
 
 @pytest.fixture
