@@ -55,7 +55,7 @@ from imitation_ros.seeding import component_rng
 #: The committed tuning's seed, budget (configurations per method) and runs per configuration.
 TUNING_SEED = 1000
 BUDGET = 5
-RUNS = 3
+RUNS = 10
 SEARCH = ("random search: the method's defaults, then budget - 1 distinct other points of its "
           "grid drawn uniformly without replacement")
 SCORE = "phase-2 average discounted reward per 200 steps (fig2b's metric), mean over the runs"
