@@ -1,10 +1,6 @@
 """The forward-backward benchmark's references compute what ours computes, and it runs (never
 speed)."""
 
-import json
-import subprocess
-import sys
-
 import numpy as np
 
 from benchmarks.bench_em import simulate
@@ -20,7 +16,7 @@ from imitation_ros.domain.gridmap import parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.domain.sensor import CellNoise
 from imitation_ros.learning.observed import ObservedImitationEM, forward_backward
-from support import REPO as ROOT
+from support import quick_benchmark
 
 
 def test_dense_reference_and_hmmlearn_agree_with_ours_on_a_small_map():
@@ -50,12 +46,7 @@ def test_dense_reference_and_hmmlearn_agree_with_ours_on_a_small_map():
 
 
 def test_quick_benchmark_runs_and_agrees(tmp_path):
-    output = tmp_path / "results.json"
-    done = subprocess.run([sys.executable, "-m", "benchmarks", "--quick", "--only",
-                           "forward_backward", "--output", str(output)], cwd=ROOT,
-                          capture_output=True, text=True, timeout=400)
-    assert done.returncode == 0, done.stderr
-    result = json.loads(output.read_text())["forward_backward"]
+    result = quick_benchmark("forward_backward", tmp_path, timeout=400)
     comparison = result["comparison"]
     assert comparison["max_abs_crossings_diff"] <= AGREE
     assert comparison["abs_log_likelihood_diff"] <= AGREE
