@@ -21,12 +21,15 @@ from imitation_ros.ros import contract
 #: or None to keep it; ``last`` is the status kept before it (None for the first).
 Acceptance = Callable[[dict, dict | None], str | None]
 
+#: The monitor's node name (the launcher's monitor keeps it).
+MONITOR_NODE = "imitation_monitor"
+
 
 class RunMonitor(Node):
     """The monitor node. ``accept`` (an :data:`Acceptance`) may refuse statuses; a policy of
     another shape than ``policy_shape`` [S, A], if given, is refused too."""
 
-    def __init__(self, name: str = "imitation_monitor", namespace: str = "", context=None,
+    def __init__(self, name: str = MONITOR_NODE, namespace: str = "", context=None,
                  dynamics: bool = False, accept: Acceptance | None = None,
                  policy_shape: tuple[int, int] | None = None):
         super().__init__(name, namespace=namespace, context=context)

@@ -25,7 +25,7 @@ from imitation_ros.config import RunConfig
 from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.ros import contract
 from imitation_ros.ros.launcher import LEARNER, RUN_FILE, STATUS_NUMBERS, status_check
-from imitation_ros.ros.monitor import RunMonitor, spin_until
+from imitation_ros.ros.monitor import MONITOR_NODE, RunMonitor, spin_until
 from support.processes import descendants
 from support.reliability_support import MDP
 
@@ -113,10 +113,17 @@ def test_forged_and_broken_learner_messages_change_nothing(tmp_path, ros_context
     proc = _start(tmp_path, "--t-max", "400", "--model", "factored", "--seed", "2",
                   "--bag", str(bag))
     try:
-        # the launcher's monitor subscribes before the nodes start: this comes while they start
-        assert spin_until(executor, lambda: statuses.get_subscription_count() and
-                          policies.get_subscription_count(), WAIT, lambda: proc.poll() is None), \
-            _output(tmp_path)
+        # the launcher's monitor subscribes before the nodes start: this comes while they start.
+        # Any subscriber would do for a count (the recorder subscribes too): wait until the
+        # monitor's own subscriptions are in the graph and every subscriber there is matched
+        def reaches_the_monitor(publisher, topic):
+            readers = forger.get_subscriptions_info_by_topic("/" + topic.name)
+            return any(r.node_name == MONITOR_NODE for r in readers) and \
+                publisher.get_subscription_count() >= len(readers)
+
+        assert spin_until(executor, lambda: reaches_the_monitor(statuses, contract.DIAGNOSTICS)
+                          and reaches_the_monitor(policies, contract.POLICY), WAIT,
+                          lambda: proc.poll() is None), _output(tmp_path)
         statuses.publish(forged)
         for policy in _bad_policies():
             policies.publish(policy)
