@@ -1,7 +1,7 @@
 """The recorder as a real node over DDS (localhost): what a SIGKILL early in a run leaves (the
 header and settings at once, the open chunk at least every `chunk_seconds`), bags split by size
 (`max_bag_size`) as every reader of bags reads them, split by duration (`max_bag_duration`),
-and a recording stopped at `max_total_size`."""
+a recording stopped at `max_total_size`, and a recorder that stalls mid-run missing no estimate."""
 
 import shutil
 import signal
@@ -9,8 +9,10 @@ import time
 
 import pytest
 import yaml
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 
@@ -20,8 +22,9 @@ from imitation_ros.bags.mcapfile import McapFile
 from imitation_ros.bags.repair import repair
 from imitation_ros.cli.main import main
 from imitation_ros.config import ProtocolConfig, RunConfig
-from imitation_ros.ros import contract
+from imitation_ros.ros import contract, system
 from imitation_ros.ros.monitor import spin_until
+from imitation_ros.settings import SIMULATORS
 from support.ros_support import node_command, params_file
 
 pytestmark = pytest.mark.ros
@@ -210,3 +213,44 @@ def test_a_bag_split_by_duration_keeps_the_settings_in_custom_data(publishers, n
     assert steps_in(bag) == list(range(bursts * n))
     assert main(["learn", str(bag)]) == 0       # (its settings from custom_data)
     assert "equals" not in capsys.readouterr().out      # (no learner was recorded)
+
+
+def test_a_recorder_that_stalls_misses_no_estimate(nodes, monitor, tmp_path):
+    """The estimate topics keep one message, so a recorder that has not acknowledged an estimate
+    when the next is published would lose it. The learner waits for every subscriber's
+    acknowledgement first (em_learner.ESTIMATE_ACK_SECONDS at most): a recorder stopped
+    (SIGSTOP) for a second and a half in a free run, while fits go on, still records every
+    estimate the learner reported."""
+    node, executor = monitor
+    bag = tmp_path / "bag"
+    run = RunConfig(ProtocolConfig(t_max=3000, step=200, seed=1), mode="free", rate=500.0)
+    blocks = {"/**": {"ros__parameters": run.parameters()}}
+    for name in system.NODES:
+        params = system.node_parameters(name, recorder=True, monitor=True)
+        if name == "recorder":
+            params["bag"] = str(bag)
+        blocks[system.full_name(name)] = {"ros__parameters": params}
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(blocks))
+    for name in system.NODES:
+        if system.runs(name, run.observation_model):
+            nodes.start(name, node_command(name, "--params-file", str(path)))
+    assert spin_until(executor, lambda: len(node.fits) >= 3, 120, nodes.alive), nodes.describe()
+    frozen = nodes.procs["recorder"]
+    frozen.send_signal(signal.SIGSTOP)
+    try:        # (fits fall due meanwhile: a stall, not a check)
+        spin_until(executor, lambda: False, 1.5, nodes.alive)
+    finally:
+        frozen.send_signal(signal.SIGCONT)
+    for simulator in SIMULATORS:
+        assert nodes.procs[simulator].wait(120) == 0, nodes.describe()
+    assert nodes.stop("em_learner") == 0, nodes.describe()
+    assert set(nodes.stop_all().values()) == {0}, nodes.describe()
+    spin_until(executor, lambda: False, 0.5)    # the last statuses in
+    reader = BagReader(bag)
+    statuses = [contract.decode_diagnostics(deserialize_message(m.data, DiagnosticArray))[0]
+                for m in reader.messages(["/learner/diagnostics"])]
+    policies = list(reader.messages(["/learner/policy"]))
+    assert [s["fit"] for s in statuses] == list(range(len(statuses))), statuses
+    assert len(statuses) >= len(node.fits) and statuses[-1]["T"] == 3000
+    assert len(policies) == len(statuses), [m.log_time for m in policies]

@@ -84,6 +84,9 @@ REJECTION_LOG_PERIOD = 5.0
 #: How long shutdown waits for subscribers to acknowledge the final estimate.
 #: (a lost fragment of a large message is resent at Fast DDS's 3 s heartbeat)
 FINAL_ACK_SECONDS = 5.0
+#: How long a finished fit waits for every subscriber to acknowledge the last estimate before
+#: its own replaces it (the estimate topics keep one message; see _last_estimate_acknowledged).
+ESTIMATE_ACK_SECONDS = 5.0
 #: A stream rejecting more messages a second than this (between two statuses) is flooded.
 FLOOD_RATE = 100.0
 #: How often the executor looks whether the fit worker is done, while it runs.
@@ -241,6 +244,7 @@ class EMLearner(Node):
         # inline, and they finish in that order
         self.fit_worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="em_fit")
         self.fitting: collections.deque[tuple[PendingFit, Future]] = collections.deque()
+        self.ack_deadline: float | None = None      # see _last_estimate_acknowledged
 
         def poll(_) -> None:
             self._fit_if_due()
@@ -470,11 +474,41 @@ class EMLearner(Node):
     def _finish_fits(self, wait: bool = False) -> None:
         """Finish the fits the worker is done with, in order (``wait``: the oldest one
         whatever)."""
-        while self.fitting and (wait or self.fitting[0][1].done()):
+        while self.fitting and (wait or self.fitting[0][1].done()) and \
+                self._last_estimate_acknowledged(wait):
             pending, future = self.fitting.popleft()
             wait = False
             future.result()         # the worker's error, if any, is this callback's
             self._after_fit(self.session.finish_fit(pending), pending)
+
+    def _last_estimate_acknowledged(self, wait: bool) -> bool:
+        """Whether a finished fit's estimate may go out: once every subscriber has acknowledged
+        the last one, or ESTIMATE_ACK_SECONDS after it was first asked (``wait``: waited for
+        here). The estimate topics keep one message, so the next one replaces the last wherever
+        it is not acknowledged yet: a subscriber whose copy DDS is still repairing (a frame
+        dropped under load is resent at the next heartbeat) would never see it, and a recorder's
+        bag would miss an estimate."""
+        publishers = (self.policy_pub, self.dynamics_pub)
+        if all(p.wait_for_all_acked(Duration(seconds=0)) for p in publishers):
+            self.ack_deadline = None
+            return True
+        if wait:
+            acknowledged = all(p.wait_for_all_acked(Duration(seconds=ESTIMATE_ACK_SECONDS))
+                               for p in publishers)
+        else:
+            now = time.monotonic()
+            self.ack_deadline = self.ack_deadline or now + ESTIMATE_ACK_SECONDS
+            if now < self.ack_deadline:
+                return False        # (the fit poll asks again)
+            acknowledged = False
+        if not acknowledged:
+            self.get_logger().warning(
+                f"a subscriber of {self.policy_pub.topic_name} or {self.dynamics_pub.topic_name}"
+                f" has not acknowledged the last estimate within {ESTIMATE_ACK_SECONDS:g} s: "
+                "publishing the next one, which replaces it there",
+                throttle_duration_sec=REJECTION_LOG_PERIOD)
+        self.ack_deadline = None
+        return True
 
     def _drain_fits(self) -> None:
         """Finish every fit started (an error is logged: the node goes on)."""
