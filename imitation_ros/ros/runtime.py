@@ -13,6 +13,7 @@ failure (traceback, exit 1).
 
 from __future__ import annotations
 
+import faulthandler
 import re
 import signal
 import sys
@@ -181,6 +182,9 @@ def world_mdp(params) -> FlagWorldMDP:
         raise UserError(str(exc)) from None
 
 
+#: How long a node's teardown (executor, node, rclpy) may take before the node gives up on it
+#: (see run_node); the watchdog stays armed until the process exits.
+TEARDOWN_SECONDS = 15.0
 #: An error escaping a subscription callback is logged at most once per this many seconds.
 INTERNAL_ERROR_LOG_PERIOD = 5.0
 
@@ -236,7 +240,7 @@ def run_node(node_class, args=None) -> int:
         print(f"{node_class.__name__}: error: cannot start: {' '.join(reason.split())}",
               file=sys.stderr)
         return 2
-    node = None
+    node = executor = None
     try:
         node = node_class()
         # rclpy's events executor takes a message in ~10 us, the wait-set executors in ~200 us;
@@ -259,6 +263,14 @@ def run_node(node_class, args=None) -> int:
         print(f"{name}: error: {exc}", file=sys.stderr)
         return 2
     finally:
+        # Past this point nothing is left to do, yet a teardown has been seen to hang (once in
+        # CI: a simulator past "exiting", until the launcher killed it). Should it hang, the
+        # stacks of every thread go to stderr and the process exits 1 after TEARDOWN_SECONDS.
+        faulthandler.dump_traceback_later(TEARDOWN_SECONDS, exit=True)
+        # the executor first, then the node (ros2/examples' order): destroying a node whose
+        # entities an events executor still dispatches races with the messages arriving
+        if executor is not None:
+            executor.shutdown(timeout_sec=TEARDOWN_SECONDS)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
