@@ -45,10 +45,13 @@ def test_two_observers_side_by_side(nodes, tmp_path):
     from rclpy.executors import SingleThreadedExecutor
 
     params = params_file(tmp_path / "params.yaml", free_params(t_max=1000, min_subscribers=1))
+    # each observer waits for two subscribers of its stream, its learner and the test (below):
+    # it runs its 1000 steps in seconds, which could be over before the test's subscription
+    # matched
     for ns, seed in (("a", 5), ("b", 6)):
-        for exe in ("em_learner", "observer_agent"):
+        for exe, extra in (("em_learner", ()), ("observer_agent", ("-p", "min_subscribers:=2"))):
             nodes.start(f"{ns}_{exe}", node_command(
-                exe, "--params-file", str(params), "-p", f"seed:={seed}",
+                exe, "--params-file", str(params), "-p", f"seed:={seed}", *extra,
                 "-r", f"__ns:=/{ns}", "-r", "mentor/state:=/mentor/state"))
     context = rclpy.Context()
     rclpy.init(context=context)
