@@ -31,7 +31,7 @@ $(RAY): $(STAMP) requirements-ray.txt
 	touch $(RAY)
 
 test: $(RAY)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --durations=20
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
