@@ -35,8 +35,8 @@ from imitation_ros.domain.sensor import CellNoise
 from imitation_ros.learning.observed import (
     MentorObservations,
     ObservedImitationEM,
-    forward_backward,
 )
+from imitation_ros.learning.recursions import forward_backward
 from imitation_ros.seeding import component_rng
 
 SEED = 0

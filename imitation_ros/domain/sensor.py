@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 from typing import ClassVar, NamedTuple
 
 import numpy as np
-from scipy import optimize, special
 
 from imitation_ros.domain.gridmap import ACTION_OFFSETS, GridMap, OnGrid
 from imitation_ros.messages import CELL_VARIANCE, ObservationFrame, cell_centre
@@ -410,6 +409,7 @@ class PoseSensor(Sensor):
     @staticmethod
     def _cell_mass(offset: np.ndarray, sigma: float) -> np.ndarray:
         """P(a cell's interval [offset - 0.5, offset + 0.5] around the report | N(0, sigma^2))."""
+        from scipy import special  # (here: scipy.special costs every node ~0.05 s to import)
         root = sigma * math.sqrt(2)
         return 0.5 * (special.erf((offset + 0.5) / root) - special.erf((offset - 0.5) / root))
 
@@ -432,6 +432,7 @@ class PoseSensor(Sensor):
                 mass = self._cell_mass(dx, sigma) * self._cell_mass(dy, sigma)
                 return -float(np.sum(weight * np.log(np.maximum(mass, 1e-300))))
 
+        from scipy import optimize  # (as special above)
         found = optimize.minimize_scalar(minus_expected_log_mass, method="bounded",
                                          bounds=(math.log(1e-3), math.log(100.0)),
                                          options={"xatol": 1e-8})

@@ -18,7 +18,8 @@ state is ``successor(s, l')``, so the flags follow from the cell history by the 
 Sparse: the lattice's nodes at frame t are the states the observation allows (those of non-zero
 likelihood; a missing frame allows every state), its edges the pairs between consecutive frames
 that the model allows. The distinct pairs become the evidence's mentor pairs, so the M-step works
-on them as on observed pairs. The recursions are compiled with numba: a step costs O(edges).
+on them as on observed pairs. The recursions are compiled with numba
+(:mod:`imitation_ros.learning.recursions`): a step costs O(edges).
 With the exact sensor every frame allows one state, and the fit is today's EM (same
 initialisation, same iterations) up to rounding.
 """
@@ -28,7 +29,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, replace
 
-import numba
 import numpy as np
 
 from imitation_ros.domain.mdp import LocationFactoring
@@ -135,10 +135,12 @@ def build_lattice(observations: MentorObservations, sensor: Sensor,
         picked, n_masks, clearing = factoring.picked, factoring.n_masks, \
             factoring.clearing_location
     factored = factoring is not None
-    edge_start = _count_edges(node_state, frame_start, segment_first, factored, n_masks, picked,
-                              clearing)
-    source, target, key = _list_edges(node_state, frame_start, segment_first, factored, n_masks,
-                                      picked, clearing, edge_start, n_states)
+    from imitation_ros.learning import recursions  # (numba: see recursions.py)
+    edge_start = recursions.count_edges(node_state, frame_start, segment_first, factored,
+                                        n_masks, picked, clearing)
+    source, target, key = recursions.list_edges(node_state, frame_start, segment_first,
+                                                factored, n_masks, picked, clearing, edge_start,
+                                                n_states)
     keys, edge_pair = np.unique(key, return_inverse=True)
     pairs = np.stack(np.divmod(keys, n_states), axis=1).astype(np.int64)
     return Lattice(node_state, node_like, frame_start, segment_first, edge_start, source, target,
@@ -150,115 +152,6 @@ def _cache_key(observation):
     if observation is None or isinstance(observation, (int, np.integer)):
         return observation if observation is None else ("code", int(observation))
     return None
-
-
-# -- the compiled recursions ---------------------------------------------------------------------
-@numba.njit(cache=True)
-def _allowed(s, s_next, factored, n_masks, picked, clearing):
-    """Whether the model allows s -> s_next (factored: the flags' CPT; unfactored: always)."""
-    if not factored:
-        return True
-    location, mask = s // n_masks, s % n_masks
-    kept = 0 if location == clearing else mask
-    next_location = s_next // n_masks
-    return s_next == next_location * n_masks + (kept | picked[next_location])
-
-
-@numba.njit(cache=True)
-def _count_edges(node_state, frame_start, segment_first, factored, n_masks, picked, clearing):
-    """edge_start: the first edge into each frame."""
-    n_frames = len(frame_start) - 1
-    edge_start = np.zeros(n_frames + 1, dtype=np.int64)
-    for t in range(n_frames):
-        edges = 0
-        if t > 0 and not segment_first[t]:
-            for i in range(frame_start[t - 1], frame_start[t]):
-                for j in range(frame_start[t], frame_start[t + 1]):
-                    if _allowed(node_state[i], node_state[j], factored, n_masks, picked,
-                                clearing):
-                        edges += 1
-        edge_start[t + 1] = edge_start[t] + edges
-    return edge_start
-
-
-@numba.njit(cache=True)
-def _list_edges(node_state, frame_start, segment_first, factored, n_masks, picked, clearing,
-                edge_start, n_states):
-    n_edges = edge_start[-1]
-    source = np.empty(n_edges, dtype=np.int32)
-    target = np.empty(n_edges, dtype=np.int32)
-    key = np.empty(n_edges, dtype=np.int64)
-    e = 0
-    for t in range(1, len(frame_start) - 1):
-        if segment_first[t]:
-            continue
-        for i in range(frame_start[t - 1], frame_start[t]):
-            for j in range(frame_start[t], frame_start[t + 1]):
-                if _allowed(node_state[i], node_state[j], factored, n_masks, picked, clearing):
-                    source[e], target[e] = i, j
-                    key[e] = node_state[i] * n_states + node_state[j]
-                    e += 1
-    return source, target, key
-
-
-@numba.njit(cache=True)
-def forward_backward(node_like, frame_start, segment_first, edge_start, edge_source, edge_target,
-                     edge_pair, pair_weight):
-    """Scaled forward-backward on the lattice with the chain's weight ``pair_weight[p]`` of each
-    pair: (alpha, beta, scale, pair_posterior). alpha and beta are per node (alpha * beta is the
-    node's posterior), ``scale[t]`` the frame's normaliser (sum of log scale = log-likelihood),
-    ``pair_posterior[p]`` the expected number of times pair p is crossed."""
-    n_frames = len(frame_start) - 1
-    alpha = np.zeros(len(node_like))
-    beta = np.zeros(len(node_like))
-    scale = np.ones(n_frames)
-    for t in range(n_frames):
-        a, b = frame_start[t], frame_start[t + 1]
-        if segment_first[t]:
-            for j in range(a, b):
-                alpha[j] = 1.0
-        for e in range(edge_start[t], edge_start[t + 1]):
-            alpha[edge_target[e]] += alpha[edge_source[e]] * pair_weight[edge_pair[e]]
-        total = 0.0
-        for j in range(a, b):
-            alpha[j] *= node_like[j]
-            total += alpha[j]
-        scale[t] = total
-        if total > 0:
-            for j in range(a, b):
-                alpha[j] /= total
-    posterior = np.zeros(len(pair_weight))
-    for t in range(n_frames - 1, -1, -1):
-        a, b = frame_start[t], frame_start[t + 1]
-        if t == n_frames - 1 or segment_first[t + 1]:
-            for i in range(a, b):
-                beta[i] = 1.0
-            continue
-        norm = scale[t + 1]
-        if norm <= 0:
-            continue
-        for e in range(edge_start[t + 1], edge_start[t + 2]):
-            j = edge_target[e]
-            term = pair_weight[edge_pair[e]] * node_like[j] * beta[j] / norm
-            beta[edge_source[e]] += term
-            posterior[edge_pair[e]] += alpha[edge_source[e]] * term
-    return alpha, beta, scale, posterior
-
-
-@numba.njit(cache=True)
-def _edge_posteriors(node_like, frame_start, edge_start, edge_source, edge_target, edge_pair,
-                     pair_weight, alpha, beta, scale, first_frame, last_frame):
-    """The expected crossings of each pair by the edges into frames [first_frame, last_frame)
-    alone (from a :func:`forward_backward` run's alpha, beta and scale)."""
-    posterior = np.zeros(len(pair_weight))
-    for t in range(max(first_frame, 1), last_frame):
-        if scale[t] <= 0:
-            continue
-        for e in range(edge_start[t], edge_start[t + 1]):
-            j = edge_target[e]
-            posterior[edge_pair[e]] += (alpha[edge_source[e]] * pair_weight[edge_pair[e]] *
-                                        node_like[j] * beta[j] / scale[t])
-    return posterior
 
 
 @dataclass(frozen=True)
@@ -416,11 +309,13 @@ class ObservedImitationEM(ImitationEM):
         weight = chain_weights(lattice.pairs, settled.pi, settled.tau, self.factoring)
         args = (lattice.node_like, lattice.frame_start, lattice.segment_first,
                 lattice.edge_start, lattice.edge_source, lattice.edge_target, lattice.edge_pair)
-        alpha, beta, scale, _ = forward_backward(*args, weight)
+        from imitation_ros.learning import recursions
+        alpha, beta, scale, _ = recursions.forward_backward(*args, weight)
         first, last = settled.n_frames - offset, cut - offset
-        crossings = _edge_posteriors(lattice.node_like, lattice.frame_start, lattice.edge_start,
-                                     lattice.edge_source, lattice.edge_target,
-                                     lattice.edge_pair, weight, alpha, beta, scale, first, last)
+        crossings = recursions.edge_posteriors(lattice.node_like, lattice.frame_start,
+                                               lattice.edge_start, lattice.edge_source,
+                                               lattice.edge_target, lattice.edge_pair, weight,
+                                               alpha, beta, scale, first, last)
         keys = np.concatenate([settled.pair_keys, s * self.n_states + s_next])
         keys, inverse = np.unique(keys, return_inverse=True)
         counts = np.bincount(inverse, weights=np.concatenate([settled.pair_counts, crossings]),
@@ -444,7 +339,8 @@ class ObservedImitationEM(ImitationEM):
     def _run(self, pair_weight: np.ndarray):
         lattice = self.lattice_
         like = lattice.node_like if self._sensor is self.sensor else self._node_like
-        alpha, beta, scale, posterior = forward_backward(
+        from imitation_ros.learning import recursions
+        alpha, beta, scale, posterior = recursions.forward_backward(
             like, lattice.frame_start, lattice.segment_first, lattice.edge_start,
             lattice.edge_source, lattice.edge_target, lattice.edge_pair, pair_weight)
         return alpha, beta, scale, posterior + self._settled_counts

@@ -15,7 +15,8 @@ from benchmarks.bench_forward_backward import (
 from imitation_ros.domain.gridmap import parse_map
 from imitation_ros.domain.mdp import FlagWorldMDP
 from imitation_ros.domain.sensor import CellNoise
-from imitation_ros.learning.observed import ObservedImitationEM, forward_backward
+from imitation_ros.learning.observed import ObservedImitationEM
+from imitation_ros.learning.recursions import forward_backward
 from support import quick_benchmark
 
 

@@ -26,8 +26,8 @@ from imitation_ros.learning.observed import (
     MentorObservations,
     ObservedImitationEM,
     build_lattice,
-    forward_backward,
 )
+from imitation_ros.learning.recursions import forward_backward
 from imitation_ros.learning.statistics import TransitionCounts
 from imitation_ros.messages import cell_centre
 from support.strategies import map_texts

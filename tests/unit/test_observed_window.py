@@ -22,8 +22,8 @@ from imitation_ros.learning.observed import (
     ObservedImitationEM,
     build_lattice,
     chain_weights,
-    forward_backward,
 )
+from imitation_ros.learning.recursions import forward_backward
 from support.strategies import map_texts
 
 

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 
 TESTS = Path(__file__).resolve().parents[1]
-#: Five seeds, so that every `make test` is five draws besides its own. 28 and 34 drew narrow
-#: Student t's whose expected gains the old quadrature reference missed.
-SEEDS = (1, 5, 28, 34, 77)
+#: Three seeds, so that every `make test` is three draws besides its own (each costs ~15 s). 28
+#: and 34 drew narrow Student t's whose expected gains the old quadrature reference missed.
+SEEDS = (5, 28, 34)
 
 
 def property_test_files() -> list[str]:

@@ -134,20 +134,18 @@ def test_the_observed_em_keeps_the_better_fit_too(mdp, sensor_kind):
     options = dict(factoring=mdp.factoring(), learn_noise=sensor_kind == "cell")
     previous = ObservedImitationEM(mdp.n_states, mdp.n_actions, sensor, random_state=50,
                                    **options).fit(observer, observations)
-    starts = set()
-    for seed in range(6):
+    # (with the cell sensor seed 5 keeps the fresh fit, 0 and 1 the warm one: both are checked)
+    for seed in (0, 1, 5):
         fresh = ObservedImitationEM(mdp.n_states, mdp.n_actions, sensor, random_state=seed,
                                     **options).fit(observer, observations)
         warm = ObservedImitationEM(mdp.n_states, mdp.n_actions, sensor, random_state=seed,
                                    **options).fit(observer, observations, previous=previous)
-        starts.add(warm.start_)
         if warm.start_ == "initialisation":
             assert warm.monitor_.history == fresh.monitor_.history
             # the learned noise is the kept fit's, not the last one run
             assert warm.noise_ == fresh.noise_
         else:
             assert warm.objective_ > fresh.objective_
-    assert starts, starts
     if sensor_kind == "exact":
         # with the exact sensor the observed EM is today's, warm start included
         mentor = with_mentor(observer, states)
