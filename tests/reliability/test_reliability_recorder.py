@@ -22,10 +22,10 @@ from imitation_ros.bags.mcapfile import McapFile
 from imitation_ros.bags.repair import repair
 from imitation_ros.cli.main import main
 from imitation_ros.config import ProtocolConfig, RunConfig
-from imitation_ros.ros import contract, system
+from imitation_ros.ros import contract
 from imitation_ros.ros.monitor import spin_until
 from imitation_ros.settings import SIMULATORS
-from support.ros_support import node_command, params_file
+from support.ros_support import node_command, params_file, start_as_launched
 
 pytestmark = pytest.mark.ros
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -224,17 +224,7 @@ def test_a_recorder_that_stalls_misses_no_estimate(nodes, monitor, tmp_path):
     node, executor = monitor
     bag = tmp_path / "bag"
     run = RunConfig(ProtocolConfig(t_max=3000, step=200, seed=1), mode="free", rate=500.0)
-    blocks = {"/**": {"ros__parameters": run.parameters()}}
-    for name in system.NODES:
-        params = system.node_parameters(name, recorder=True, monitor=True)
-        if name == "recorder":
-            params["bag"] = str(bag)
-        blocks[system.full_name(name)] = {"ros__parameters": params}
-    path = tmp_path / "params.yaml"
-    path.write_text(yaml.safe_dump(blocks))
-    for name in system.NODES:
-        if system.runs(name, run.observation_model):
-            nodes.start(name, node_command(name, "--params-file", str(path)))
+    start_as_launched(nodes, tmp_path, run, bag, monitor=True)
     assert spin_until(executor, lambda: len(node.fits) >= 3, 120, nodes.alive), nodes.describe()
     frozen = nodes.procs["recorder"]
     frozen.send_signal(signal.SIGSTOP)

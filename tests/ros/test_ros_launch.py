@@ -16,7 +16,7 @@ from imitation_ros.experiments.protocol import ImitationRun
 from imitation_ros.ros import contract, system
 from imitation_ros.ros.launcher import RUN_FILE
 from imitation_ros.settings import SIMULATORS
-from support.ros_support import node_command
+from support.ros_support import start_as_launched
 from support.side_by_side import Command, side_by_side
 
 pytestmark = pytest.mark.ros
@@ -104,17 +104,7 @@ def test_the_launch_files_stop_at_t_max_over_dds(tmp_path, nodes, mode):
     the rest. The bag has the learner's fit at t_max, its policy and its final tau."""
     t_max, bag = 400, tmp_path / "bag"
     run = RunConfig(ProtocolConfig(t_max=t_max, step=200, seed=1), mode=mode, rate=500.0)
-    blocks = {"/**": {"ros__parameters": run.parameters()}}
-    for node in system.NODES:
-        params = system.node_parameters(node, recorder=True, monitor=False)
-        if node == "recorder":
-            params["bag"] = str(bag)
-        blocks[system.full_name(node)] = {"ros__parameters": params}
-    params_path = tmp_path / "params.yaml"
-    params_path.write_text(yaml.safe_dump(blocks))
-    for node in system.NODES:
-        if system.runs(node, run.observation_model):
-            nodes.start(node, node_command(node, "--params-file", str(params_path)))
+    start_as_launched(nodes, tmp_path, run, bag)
     for simulator in SIMULATORS:       # by themselves
         assert nodes.procs[simulator].wait(120) == 0, nodes.describe()
     assert nodes.stop("em_learner") == 0, nodes.describe()

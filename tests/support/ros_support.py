@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 import yaml
 
+from imitation_ros.ros import system
 from imitation_ros.ros.system import node_command  # noqa: F401  (the tests' way to start a node)
 
 STOP_TIMEOUT = 15.0
@@ -19,6 +20,24 @@ STOP_TIMEOUT = 15.0
 def params_file(path: Path, params: dict, node: str = "/**") -> Path:
     path.write_text(yaml.safe_dump({node: {"ros__parameters": params}}))
     return path
+
+
+def start_as_launched(nodes: "NodeProcesses", tmp_path: Path, run, bag: Path,
+                      monitor: bool = False) -> None:
+    """Start the nodes ``run`` takes (a RunConfig) with the parameters the launch file gives
+    them: the run's for every node, each node's own (a recorder into ``bag``, and a monitor if
+    ``monitor``), through one parameter file."""
+    blocks = {"/**": {"ros__parameters": run.parameters()}}
+    for name in system.NODES:
+        params = system.node_parameters(name, recorder=True, monitor=monitor)
+        if name == "recorder":
+            params["bag"] = str(bag)
+        blocks[system.full_name(name)] = {"ros__parameters": params}
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(blocks))
+    for name in system.NODES:
+        if system.runs(name, run.observation_model):
+            nodes.start(name, node_command(name, "--params-file", str(path)))
 
 
 class NodeProcesses:
